@@ -1,0 +1,43 @@
+"""Small meshes made without gmsh, for the physics tests."""
+import numpy as np
+
+from ti_swdvib.mesh import Mesh
+
+
+def grid(nx, ny, width, height, jitter=0.0, seed=0):
+    """Structured triangles of a width x height rectangle [m], interior nodes jittered by
+    ``jitter`` times the spacing (alternating diagonals so the lattice is not biased)."""
+    xs, ys = np.meshgrid(np.linspace(0, width, nx + 1), np.linspace(0, height, ny + 1))
+    p = np.c_[xs.ravel(), ys.ravel()]
+    rng = np.random.default_rng(seed)
+    inner = (p[:, 0] > 0) & (p[:, 0] < width) & (p[:, 1] > 0) & (p[:, 1] < height)
+    p[inner] += jitter * rng.uniform(-1, 1, (inner.sum(), 2)) * np.array([width / nx, height / ny])
+    cells = []
+    for j in range(ny):
+        for i in range(nx):
+            a = j * (nx + 1) + i
+            b, d = a + 1, a + nx + 1
+            e = d + 1
+            cells += [[a, b, e], [a, e, d]] if (i + j) % 2 == 0 else [[a, b, d], [b, e, d]]
+    return Mesh(p, np.array(cells))
+
+
+def random_cells(m, size=1e-2, seed=0):
+    """m disjoint random triangles (each with its own 3 nodes), none too flat."""
+    rng = np.random.default_rng(seed)
+    pts, cells = [], []
+    k = 0
+    while len(cells) < m:
+        c = rng.uniform(0, 1, 2) * size * 50
+        tri = c + size * rng.uniform(-1, 1, (3, 2))
+        d = np.roll(tri, -1, 0) - tri
+        area = 0.5 * (d[0, 0] * d[1, 1] - d[0, 1] * d[1, 0])
+        lmax = np.sqrt((d ** 2).sum(1)).max()
+        if abs(area) < 0.1 * lmax ** 2:
+            continue
+        if area < 0:
+            tri = tri[[0, 2, 1]]
+        pts.append(tri)
+        cells.append([k, k + 1, k + 2])
+        k += 3
+    return Mesh(np.concatenate(pts), np.array(cells))

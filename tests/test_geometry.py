@@ -1,0 +1,263 @@
+"""Tests for ti_swdvib.geometry (gmsh specimens); each mesh is coarse and takes well under 1 s."""
+
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from ti_swdvib import geometry as geo
+from ti_swdvib.errors import InputError
+from ti_swdvib.mesh import Mesh
+
+W, H, L_CRACK, W_CRACK, H_FAR = 0.05, 0.1, 0.015, 5e-4, 4e-3
+
+
+def mean_edge(mesh: Mesh, mask: np.ndarray) -> float:
+    return float(mesh.edge_lengths()[mask].mean())
+
+
+def centroid_distance(mesh: Mesh, point) -> np.ndarray:
+    return np.linalg.norm(mesh.centroids() - np.asarray(point), axis=1)
+
+
+def assert_compact(mesh: Mesh):
+    """Helper gmsh points/curves must not leave unused nodes behind."""
+    np.testing.assert_array_equal(np.unique(mesh.cells), np.arange(mesh.n_nodes))
+
+
+def test_rectangle_area_and_bbox():
+    m = geo.rectangle(0.03, 0.02, 2e-3, origin=(0.1, -0.05))
+    assert isinstance(m, Mesh)
+    assert m.areas().sum() == pytest.approx(0.03 * 0.02, rel=1e-12)
+    lo, hi = m.bbox()
+    np.testing.assert_allclose(lo, [0.1, -0.05], atol=1e-15)
+    np.testing.assert_allclose(hi, [0.13, -0.03], atol=1e-15)
+    assert np.all(m.areas() > 0)
+    # uniform size: edges near h, good shapes
+    assert 0.5 * 2e-3 < m.edge_lengths().mean() < 1.5 * 2e-3
+    assert m.quality()["min_angle_deg"] > 25.0
+    assert m.tips.shape == (0, 2)
+    assert_compact(m)
+
+
+@pytest.mark.parametrize("dip", [90.0, 45.0, 0.0])
+def test_slit_specimen(dip):
+    m = geo.slit_specimen(W, H, L_CRACK, dip, H_FAR)
+    assert m.areas().sum() == pytest.approx(W * H - L_CRACK * W_CRACK, rel=1e-9)
+    assert m.quality()["min_angle_deg"] > 20.0
+    assert_compact(m)
+
+    # tips: distance, midpoint, direction
+    assert m.tips.shape == (2, 2)
+    t0, t1 = m.tips
+    assert np.linalg.norm(t1 - t0) == pytest.approx(L_CRACK, rel=1e-9)
+    np.testing.assert_allclose(0.5 * (t0 + t1), [W / 2, H / 2], atol=1e-12)
+    d = math.radians(dip)
+    np.testing.assert_allclose((t1 - t0) / L_CRACK, [math.sin(d), math.cos(d)], atol=1e-12)
+    np.testing.assert_allclose(m.crack["direction"], [math.sin(d), math.cos(d)], atol=1e-15)
+    assert m.crack["length"] == L_CRACK and m.crack["width"] == W_CRACK
+
+    # the slit really is a hole: no cell centroid inside it
+    rel = m.centroids() - [W / 2, H / 2]
+    along = rel @ [math.sin(d), math.cos(d)]
+    across = rel @ [-math.cos(d), math.sin(d)]
+    assert not np.any((np.abs(along) < L_CRACK / 2) & (np.abs(across) < W_CRACK / 2))
+    # and its corners are mesh nodes on the boundary
+    bpts = m.points[m.boundary_nodes()]
+    for tip in m.tips:
+        assert np.min(np.linalg.norm(bpts - tip, axis=1)) <= W_CRACK / 2 * (1 + 1e-9) * math.sqrt(2)
+
+    # finer near the tips
+    near_tip = np.minimum(centroid_distance(m, t0), centroid_distance(m, t1))
+    near = near_tip < 1e-3
+    far = near_tip > 10e-3
+    assert near.sum() >= 5 and far.sum() >= 50
+    assert mean_edge(m, near) < 0.5 * mean_edge(m, far)
+
+
+def test_slit_specimen_is_deterministic():
+    a = geo.slit_specimen(W, H, L_CRACK, 30.0, H_FAR)
+    b = geo.slit_specimen(W, H, L_CRACK, 30.0, H_FAR)
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.cells, b.cells)
+
+
+def test_slit_specimen_options():
+    m = geo.slit_specimen(W, H, 0.01, 90.0, H_FAR, crack_width=1e-3, center=(0.02, 0.07),
+                          h_tip=0.5e-3, refine_radius=2e-3)
+    assert m.areas().sum() == pytest.approx(W * H - 0.01 * 1e-3, rel=1e-9)
+    np.testing.assert_allclose(m.tips, [[0.015, 0.07], [0.025, 0.07]], atol=1e-15)
+    near = centroid_distance(m, m.tips[0]) < 1.5e-3
+    assert mean_edge(m, near) < 1.5 * 0.5e-3
+
+
+def test_edge_crack():
+    # centre 5 mm from the left side, horizontal: slit from x = -2.5 mm to 12.5 mm
+    m = geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, center=(0.005, 0.05))
+    inside = 0.0125 * W_CRACK
+    assert m.areas().sum() == pytest.approx(W * H - inside, rel=1e-9)
+    np.testing.assert_allclose(m.tips, [[0.0125, 0.05]], atol=1e-15)  # only the inner tip
+    np.testing.assert_allclose(m.crack["ends"], [[-0.0025, 0.05], [0.0125, 0.05]], atol=1e-15)
+    # the mouth is open: boundary nodes on x = 0 at the slit faces
+    left = m.nodes_where(lambda x, y: np.abs(x) < 1e-12)
+    ys = np.sort(m.points[left, 1])
+    assert np.any(np.isclose(ys, 0.05 - W_CRACK / 2, atol=1e-12))
+    assert np.any(np.isclose(ys, 0.05 + W_CRACK / 2, atol=1e-12))
+
+
+def test_slit_end_on_the_boundary_is_an_edge_crack():
+    m = geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, center=(L_CRACK / 2, 0.05))
+    assert m.areas().sum() == pytest.approx(W * H - L_CRACK * W_CRACK, rel=1e-9)
+    np.testing.assert_allclose(m.tips, [[L_CRACK, 0.05]], atol=1e-15)
+    assert m.quality()["min_angle_deg"] > 20.0
+
+
+def test_tip_just_inside_the_boundary_is_rejected():
+    with pytest.raises(InputError, match="^crack_length: slit end .* ligament") as exc:
+        geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, center=(L_CRACK / 2 + 1e-6, 0.05))
+    assert "\n" not in str(exc.value)
+
+
+def clip_to_box(poly, width, height):
+    """Sutherland-Hodgman clip of a convex polygon (k, 2) to [0, width] x [0, height]."""
+    out = [np.asarray(p, float) for p in poly]
+    for axis, bound, keep_below in ((0, 0.0, False), (0, width, True), (1, 0.0, False), (1, height, True)):
+        def inside(p):
+            return p[axis] <= bound if keep_below else p[axis] >= bound
+
+        pts, out = out, []
+        for i, cur in enumerate(pts):
+            prev = pts[i - 1]
+            if inside(cur) != inside(prev):
+                t = (bound - prev[axis]) / (cur[axis] - prev[axis])
+                out.append(prev + t * (cur - prev))
+            if inside(cur):
+                out.append(cur)
+    return np.array(out)
+
+
+def polygon_area(poly):
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def test_inclined_edge_crack():
+    c, length, dip = np.array([0.045, 0.03]), 0.02, 60.0
+    m = geo.slit_specimen(W, H, length, dip, H_FAR, center=c)
+    u = np.array([math.sin(math.radians(dip)), math.cos(math.radians(dip))])
+    n = np.array([-u[1], u[0]])
+    inner = c - 0.5 * length * u
+    np.testing.assert_allclose(m.tips, [inner], atol=1e-15)  # the + end is outside (x > W)
+    # the slit runs from the inner tip out through the boundary
+    far = c + 1.0 * u
+    slit = [inner - 0.5 * W_CRACK * n, far - 0.5 * W_CRACK * n, far + 0.5 * W_CRACK * n,
+            inner + 0.5 * W_CRACK * n]
+    removed = polygon_area(clip_to_box(slit, W, H))
+    assert 0.5 * length * W_CRACK < removed < length * W_CRACK  # sanity of the expectation
+    assert m.areas().sum() == pytest.approx(W * H - removed, rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(h=0.0), "h"),
+        (dict(h=-1e-3), "h"),
+        (dict(h=float("nan")), "h"),
+        (dict(width=0.0), "width"),
+        (dict(crack_length=-0.01), "crack_length"),
+        (dict(center=(0.06, 0.05)), "center"),
+        (dict(center=(0.025, 0.0)), "center"),
+        (dict(crack_width=0.02), "crack_width"),
+        (dict(h_tip=5e-3), "h_tip"),
+        (dict(h=1e-6), "h"),  # far too many cells
+        (dict(crack_length=0.08, center=(0.025, 0.05)), "crack_length"),  # cuts in two
+        (dict(dip=400.0), "dip"),
+    ],
+)
+def test_slit_specimen_bad_inputs(kwargs, field):
+    args = dict(width=W, height=H, crack_length=L_CRACK, dip=45.0, h=H_FAR)
+    args.update(kwargs)
+    with pytest.raises(InputError) as exc:
+        geo.slit_specimen(**args)
+    assert exc.value.field == field
+    assert str(exc.value).startswith(f"{field}: ") and "\n" not in str(exc.value)
+
+
+def test_rectangle_bad_inputs():
+    with pytest.raises(InputError, match="^h: must be > 0"):
+        geo.rectangle(1.0, 1.0, 0.0)
+    with pytest.raises(InputError, match="^origin: "):
+        geo.rectangle(1.0, 1.0, 0.5, origin=(0.0,))
+
+
+def test_plate_with_central_crack():
+    m = geo.plate_with_central_crack(W, H, L_CRACK, H_FAR)
+    np.testing.assert_allclose(m.tips, [[W / 2 - L_CRACK / 2, H / 2], [W / 2 + L_CRACK / 2, H / 2]],
+                               atol=1e-15)
+    assert m.areas().sum() == pytest.approx(W * H - L_CRACK * W_CRACK, rel=1e-9)
+
+
+def test_notched_beam():
+    L, D, NOTCH, NW, h = 0.2, 0.05, 0.01, 1e-3, 5e-3
+    m = geo.notched_beam(L, D, NOTCH, h)
+    assert m.areas().sum() == pytest.approx(L * D - NW * NOTCH, rel=1e-9)
+    np.testing.assert_allclose(m.tips, [[L / 2, NOTCH]], atol=1e-15)
+    assert m.quality()["min_angle_deg"] > 20.0
+    assert_compact(m)
+    c = m.centroids()
+    assert not np.any((np.abs(c[:, 0] - L / 2) < NW / 2) & (c[:, 1] < NOTCH))  # notch is open
+    # ligament above the notch refined to about h_tip = h / 4, far field about h
+    ligament = (np.abs(c[:, 0] - L / 2) < 1e-3) & (c[:, 1] > NOTCH)
+    far = np.abs(c[:, 0] - L / 2) > 0.03
+    assert ligament.sum() >= 20
+    assert mean_edge(m, ligament) < 0.5 * mean_edge(m, far)
+    assert mean_edge(m, ligament) < 1.5 * h / 4
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(notch_depth=0.05), "notch_depth"),
+        (dict(notch_depth=0.0), "notch_depth"),
+        (dict(h=0.0), "h"),
+        (dict(notch_width=0.3), "notch_width"),
+        (dict(h_tip=0.01), "h_tip"),
+    ],
+)
+def test_notched_beam_bad_inputs(kwargs, field):
+    args = dict(length=0.2, height=0.05, notch_depth=0.01, h=5e-3)
+    args.update(kwargs)
+    with pytest.raises(InputError) as exc:
+        geo.notched_beam(**args)
+    assert exc.value.field == field
+
+
+def test_works_off_the_main_thread():
+    out = {}
+
+    def run():
+        try:
+            out["mesh"] = geo.rectangle(0.01, 0.01, 2e-3)
+        except BaseException as exc:  # report to the main thread
+            out["error"] = exc
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join(60)
+    assert "error" not in out, out.get("error")
+    assert out["mesh"].areas().sum() == pytest.approx(1e-4, rel=1e-12)
+
+
+def test_keeps_a_caller_gmsh_session():
+    import gmsh
+
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("mine")
+        geo.rectangle(0.01, 0.01, 5e-3)
+        assert gmsh.isInitialized()
+        assert "mine" in gmsh.model.list()
+    finally:
+        gmsh.finalize()

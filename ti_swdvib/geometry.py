@@ -1,0 +1,349 @@
+"""Specimen geometries meshed with gmsh (OpenCASCADE kernel).
+
+All lengths are in metres and angles in degrees.  Every builder returns a
+:class:`~ti_swdvib.mesh.Mesh` of 3-node triangles; builders with a pre-crack
+or notch set ``mesh.tips`` (k, 2) [m] and ``mesh.crack`` (a dict).
+
+Mesh size: ``h`` in the far field and ``h_tip`` (default ``h / 4``) near
+crack/notch tips, graded linearly over ``2 * h`` by a gmsh Threshold field.
+Meshing runs single-threaded with the Frontal-Delaunay algorithm, so the
+same arguments give the same mesh.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from contextlib import contextmanager
+
+import numpy as np
+
+from .errors import InputError, MeshError
+from .mesh import Mesh
+
+__all__ = ["rectangle", "slit_specimen", "plate_with_central_crack", "notched_beam"]
+
+# gmsh keeps global state and is not thread-safe: one model at a time per process.
+_GMSH_LOCK = threading.RLock()
+
+# Refuse sizes that would give more cells than this (a typo in h would
+# otherwise hang gmsh or exhaust memory).
+_MAX_CELLS = 20_000_000
+
+# The size grows from h_tip to h over this many far-field sizes.
+_GRADING_LENGTHS = 2.0
+
+
+# ----------------------------------------------------------------- checks
+def _number(field: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(field, f"must be a number (got {value!r})") from None
+    if not math.isfinite(v):
+        raise InputError(field, f"must be finite (got {v})")
+    return v
+
+
+def _positive(field: str, value) -> float:
+    v = _number(field, value)
+    if v <= 0:
+        raise InputError(field, f"must be > 0 (got {v:g})")
+    return v
+
+
+def _point(field: str, value) -> np.ndarray:
+    try:
+        p = np.array(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(field, f"must be a point (x, y) in m (got {value!r})") from None
+    if p.shape != (2,) or not np.all(np.isfinite(p)):
+        raise InputError(field, f"must be a finite point (x, y) in m (got {value!r})")
+    return p
+
+
+def _tip_size(h: float, h_tip) -> float:
+    if h_tip is None:
+        return h / 4.0
+    h_tip = _positive("h_tip", h_tip)
+    if h_tip > h:
+        raise InputError("h_tip", f"must be <= h = {h:g} m (got {h_tip:g})")
+    return h_tip
+
+
+def _check_cell_count(area: float, h: float, field: str = "h") -> None:
+    # An equilateral triangle of side h has area sqrt(3)/4 h^2.
+    estimate = area / (math.sqrt(3.0) / 4.0 * h * h)
+    if estimate > _MAX_CELLS:
+        raise InputError(field, f"gives about {estimate:.3g} cells (more than {_MAX_CELLS:.0e}); "
+                                f"use a larger {field} (got {h:g} m)")
+
+
+# ------------------------------------------------------------ gmsh session
+@contextmanager
+def _gmsh_model(name: str):
+    """Open a fresh gmsh model with deterministic meshing options; clean up after.
+
+    gmsh is initialized without signal handlers (``interruptible=False``)
+    so this works off the main thread, and without the user's config files
+    so results do not depend on them.  If gmsh is already initialized by the
+    caller, their session is kept: only the model made here is removed.
+    """
+    import gmsh
+
+    with _GMSH_LOCK:
+        owner = not gmsh.isInitialized()
+        if owner:
+            gmsh.initialize(readConfigFiles=False, interruptible=False)
+        try:
+            gmsh.option.setNumber("General.Terminal", 0)
+            gmsh.option.setNumber("General.NumThreads", 1)
+            gmsh.option.setNumber("Mesh.Algorithm", 6)  # Frontal-Delaunay
+            gmsh.option.setNumber("Mesh.RandomSeed", 1)
+            # The size comes only from the background field set by each builder.
+            gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+            gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
+            gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+            gmsh.option.setNumber("Mesh.ElementOrder", 1)
+            gmsh.option.setNumber("Mesh.RecombineAll", 0)
+            gmsh.model.add(name)
+            yield gmsh
+        finally:
+            if owner:
+                gmsh.finalize()
+            else:
+                try:
+                    gmsh.model.remove()
+                except Exception:  # model may already be gone; nothing to restore
+                    pass
+
+
+def _set_size(gmsh, h: float, h_tip: float | None = None, radius: float = 0.0,
+              points=(), curves=(), sampling: int = 20) -> None:
+    """Background size: ``h`` far away, ``h_tip`` within ``radius`` of the given entities."""
+    field = gmsh.model.mesh.field
+    if h_tip is None or not (points or curves):
+        f = field.add("MathEval")
+        field.setString(f, "F", repr(float(h)))
+    else:
+        dist = field.add("Distance")
+        if points:
+            field.setNumbers(dist, "PointsList", list(points))
+        if curves:
+            field.setNumbers(dist, "CurvesList", list(curves))
+            field.setNumber(dist, "Sampling", int(sampling))
+        f = field.add("Threshold")
+        field.setNumber(f, "InField", dist)
+        field.setNumber(f, "SizeMin", h_tip)
+        field.setNumber(f, "SizeMax", h)
+        field.setNumber(f, "DistMin", radius)
+        field.setNumber(f, "DistMax", radius + _GRADING_LENGTHS * h)
+    field.setAsBackgroundMesh(f)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+
+
+def _generate(gmsh, name: str) -> Mesh:
+    try:
+        gmsh.model.mesh.generate(2)
+    except Exception as exc:  # gmsh raises a bare Exception with its log text
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise MeshError(f"gmsh could not mesh {name}: {text}", field="geometry") from None
+    return Mesh.from_gmsh(name=name)
+
+
+# -------------------------------------------------------------- builders
+def rectangle(width: float, height: float, h: float, *, origin=(0.0, 0.0)) -> Mesh:
+    """Uniform triangle mesh of ``[x0, x0 + width] x [y0, y0 + height]``.
+
+    Parameters: width, height, h (target edge length) in m; origin (x0, y0) in m.
+    """
+    width = _positive("width", width)
+    height = _positive("height", height)
+    h = _positive("h", h)
+    x0, y0 = _point("origin", origin)
+    _check_cell_count(width * height, h)
+    with _gmsh_model("rectangle") as gmsh:
+        gmsh.model.occ.addRectangle(x0, y0, 0.0, width, height)
+        gmsh.model.occ.synchronize()
+        _set_size(gmsh, h)
+        return _generate(gmsh, "rectangle")
+
+
+def _inside(p: np.ndarray, width: float, height: float) -> bool:
+    return bool(0.0 < p[0] < width and 0.0 < p[1] < height)
+
+
+def _box_distance(p: np.ndarray, width: float, height: float) -> float:
+    """Distance [m] from ``p`` to the boundary of [0, width] x [0, height], negative outside."""
+    return float(min(p[0], width - p[0], p[1], height - p[1]))
+
+
+def slit_specimen(width: float, height: float, crack_length: float, dip: float, h: float, *,
+                  crack_width: float = 5e-4, center=None, h_tip: float | None = None,
+                  refine_radius: float | None = None) -> Mesh:
+    """Rectangular specimen ``[0, width] x [0, height]`` with a straight pre-crack slit.
+
+    The slit is a thin rectangle (``crack_length`` x ``crack_width``, square
+    ends) cut out of the plate.  ``dip`` [deg] is the angle between the crack
+    and the loading axis y: 90 gives a horizontal crack, 0 a vertical one; the
+    crack direction is ``(sin(dip), cos(dip))``.  ``center`` (default: the
+    specimen centre) must lie inside the specimen.  A slit end on or beyond
+    the boundary makes an edge crack: the slit is taken to run out through the
+    boundary (it must not cut the plate in two).  A tip inside must leave a
+    ligament of at least ``h_tip / 2`` to the boundary.
+
+    Sizes [m]: ``h`` far field, ``h_tip`` (default h/4) within
+    ``refine_radius`` (default 2*h_tip) of each tip inside the specimen.
+
+    The returned mesh has ``tips`` (k, 2): the centres of the slit ends that lie
+    inside the specimen (k = 2 for an interior crack, 1 for an edge crack), and
+    ``crack = dict(center, direction, length, width, dip, ends)`` where
+    ``ends`` (2, 2) holds both slit-end centres.
+    """
+    width = _positive("width", width)
+    height = _positive("height", height)
+    crack_length = _positive("crack_length", crack_length)
+    dip = _number("dip", dip)
+    h = _positive("h", h)
+    crack_width = _positive("crack_width", crack_width)
+    h_tip = _tip_size(h, h_tip)
+    radius = 2.0 * h_tip if refine_radius is None else _positive("refine_radius", refine_radius)
+
+    if not -180.0 <= dip <= 180.0:
+        raise InputError("dip", f"must be between -180 and 180 degrees (got {dip:g})")
+    if crack_width >= crack_length:
+        raise InputError("crack_width", f"must be < crack_length = {crack_length:g} m (got {crack_width:g})")
+    if crack_width >= min(width, height):
+        raise InputError("crack_width", f"must be < the specimen size {min(width, height):g} m "
+                                        f"(got {crack_width:g})")
+    c = np.array([width / 2.0, height / 2.0]) if center is None else _point("center", center)
+    if not _inside(c, width, height):
+        raise InputError("center", f"must lie inside the specimen 0 < x < {width:g}, "
+                                   f"0 < y < {height:g} m (got ({c[0]:g}, {c[1]:g}))")
+    _check_cell_count(width * height, h)
+
+    theta = math.radians(dip)
+    direction = np.array([math.sin(theta), math.cos(theta)])
+    ends = np.stack([c - 0.5 * crack_length * direction, c + 0.5 * crack_length * direction])
+    inside = [_inside(e, width, height) for e in ends]
+    if not any(inside):
+        raise InputError("crack_length", f"slit of length {crack_length:g} m through ({c[0]:g}, {c[1]:g}) "
+                                         "cuts the specimen in two; it may cut the boundary at one end only")
+    tips = ends[inside]
+    normal = np.array([-direction[1], direction[0]])
+    for tip in tips:
+        # A tip just inside the boundary would leave a sliver ligament that cannot be
+        # meshed well; the slit must either stop clearly inside or cut through.
+        ligament = min(_box_distance(tip + k * 0.5 * crack_width * normal, width, height)
+                       for k in (-1.0, 0.0, 1.0))
+        if ligament < 0.5 * h_tip:
+            raise InputError("crack_length", f"slit end at ({tip[0]:g}, {tip[1]:g}) leaves a ligament of "
+                                             f"{max(ligament, 0.0):.3g} m to the boundary; it must be "
+                                             f">= h_tip/2 = {0.5 * h_tip:g} m, or the slit must cut the boundary")
+    # An end on or outside the boundary is an edge crack: extend that side of the
+    # tool well past the specimen so the cut is clean (no corner left inside and
+    # no coincident edges); this does not change the part of the slit inside.
+    reach = math.hypot(width, height) + crack_width
+    back = 0.5 * crack_length if inside[0] else reach
+    front = 0.5 * crack_length if inside[1] else reach
+
+    name = "slit_specimen"
+    with _gmsh_model(name) as gmsh:
+        occ = gmsh.model.occ
+        plate = occ.addRectangle(0.0, 0.0, 0.0, width, height)
+        # Slit built along +x around the origin, then turned to the crack direction
+        # (angle from +x is 90 - dip) and moved to its centre.
+        slit = occ.addRectangle(-back, -0.5 * crack_width, 0.0, back + front, crack_width)
+        occ.rotate([(2, slit)], 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, math.radians(90.0 - dip))
+        occ.translate([(2, slit)], float(c[0]), float(c[1]), 0.0)
+        result, _ = occ.cut([(2, plate)], [(2, slit)])
+        surfaces = [tag for dim, tag in result if dim == 2]
+        if len(surfaces) != 1:
+            raise InputError("crack_length", f"slit cuts the specimen into {len(surfaces)} pieces; "
+                                             "it may cut the boundary at one end only")
+        # Isolated helper points for the Distance field (their nodes are dropped later).
+        tip_points = [occ.addPoint(float(x), float(y), 0.0) for x, y in tips]
+        occ.synchronize()
+        _set_size(gmsh, h, h_tip, radius, points=tip_points)
+        mesh = _generate(gmsh, name)
+
+    mesh.tips = tips.copy()
+    mesh.crack = {
+        "center": c.copy(),
+        "direction": direction,
+        "length": crack_length,
+        "width": crack_width,
+        "dip": dip,
+        "ends": ends,
+    }
+    return mesh
+
+
+def plate_with_central_crack(width: float, height: float, crack_length: float, h: float, *,
+                             crack_width: float = 5e-4, h_tip: float | None = None) -> Mesh:
+    """Plate ``[0, width] x [0, height]`` [m] with a central horizontal slit (dip = 90 deg).
+
+    See :func:`slit_specimen` for the meaning of the arguments and attributes.
+    """
+    return slit_specimen(width, height, crack_length, 90.0, h, crack_width=crack_width, h_tip=h_tip)
+
+
+def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
+                 notch_width: float = 1e-3, h_tip: float | None = None) -> Mesh:
+    """Beam ``[0, length] x [0, height]`` [m] with a central notch cut up from the bottom.
+
+    The notch is a ``notch_width`` x ``notch_depth`` rectangle centred at
+    ``x = length / 2``.  Sizes [m]: ``h`` far field, ``h_tip`` (default h/4)
+    at the notch tip and along the ligament above it (the expected crack path).
+
+    The returned mesh has ``tips = [[length / 2, notch_depth]]`` and
+    ``crack = dict(center, direction, length, width, dip, ends)`` describing
+    the notch (direction (0, 1), dip 0).
+    """
+    length = _positive("length", length)
+    height = _positive("height", height)
+    notch_depth = _positive("notch_depth", notch_depth)
+    h = _positive("h", h)
+    notch_width = _positive("notch_width", notch_width)
+    h_tip = _tip_size(h, h_tip)
+    if notch_depth >= height:
+        raise InputError("notch_depth", f"must be < height = {height:g} m (got {notch_depth:g})")
+    if height - notch_depth < 0.5 * h_tip:
+        raise InputError("notch_depth", f"must leave a ligament >= h_tip/2 = {0.5 * h_tip:g} m "
+                                        f"(got {notch_depth:g} of height {height:g} m)")
+    if notch_width >= length:
+        raise InputError("notch_width", f"must be < length = {length:g} m (got {notch_width:g})")
+    _check_cell_count(length * height, h)
+
+    xc = 0.5 * length
+    tip = np.array([xc, notch_depth])
+    radius = h_tip
+    name = "notched_beam"
+    with _gmsh_model(name) as gmsh:
+        occ = gmsh.model.occ
+        beam = occ.addRectangle(0.0, 0.0, 0.0, length, height)
+        # The notch tool sticks out below the beam so no edges coincide in the cut.
+        below = max(notch_depth, notch_width)
+        notch = occ.addRectangle(xc - 0.5 * notch_width, -below, 0.0, notch_width, notch_depth + below)
+        result, _ = occ.cut([(2, beam)], [(2, notch)])
+        if len([t for d, t in result if d == 2]) != 1:
+            raise MeshError(f"notch cut gave {len(result)} surfaces, expected 1", field="geometry")
+        # Helper segment (not part of the surface) along the ligament, tip to top.
+        p_tip = occ.addPoint(xc, notch_depth, 0.0)
+        p_top = occ.addPoint(xc, height, 0.0)
+        ligament = occ.addLine(p_tip, p_top)
+        occ.synchronize()
+        sampling = max(20, int(math.ceil((height - notch_depth) / (0.25 * h_tip))) + 1)
+        _set_size(gmsh, h, h_tip, radius, points=[p_tip], curves=[ligament], sampling=sampling)
+        mesh = _generate(gmsh, name)
+
+    mesh.tips = tip[None, :].copy()
+    mesh.crack = {
+        "center": np.array([xc, 0.5 * notch_depth]),
+        "direction": np.array([0.0, 1.0]),
+        "length": notch_depth,
+        "width": notch_width,
+        "dip": 0.0,
+        "ends": np.array([[xc, 0.0], [xc, notch_depth]]),
+    }
+    return mesh

@@ -1,0 +1,143 @@
+"""Explicit central-difference (velocity Verlet / leapfrog) integration and the stable step.
+
+Velocities live at half steps: v_{n+1/2} = ((1 - c dt/2) v_{n-1/2} + dt f_n/m) / (1 + c dt/2),
+u_{n+1} = u_n + dt v_{n+1/2}; prescribed components follow their load path instead, and
+their reaction (-f) does the external work, integrated by the trapezoidal rule.
+"""
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from . import reference as ref
+from .state import bind_fields, FREE, MAX_GROUPS
+
+
+#: steps one launch of the serial stepping kernel may take (the path buffer's rows)
+BATCH = 1024
+
+
+@ti.data_oriented
+class Verlet:
+    """Kick-drift of the nodes, and whole steps composed with a ForcePass.
+
+    Two ways to run the same arithmetic: one launch per pass (parallel over nodes and
+    cells, for large meshes), or one launch for a batch of steps with every loop serial
+    (small meshes, where Taichi's launch overhead would dominate). No atomics in either,
+    so both give the same bits.
+    """
+
+    def __init__(self, topo, model, state, forces, damping: bool, real):
+        self.topo, self.model, self.state = topo, model, state
+        bind_fields(self, topo, model, state)
+        self.forces = forces
+        self.damping = bool(damping)
+        self.real = real
+        self.big = 1e30 if real == ti.f32 else 1e300
+        # load path values of the prescribed groups at t_{n+1} of each step of a batch
+        self.path_buf = ti.field(ti.f64, (BATCH, MAX_GROUPS))
+
+    @ti.func
+    def kick_node(self, i, dt, c, s):
+        """Advance node i's velocity to n+1/2 and displacement to n+1 with the force at n."""
+        inv_m = self.inv_mass[i]
+        for d in ti.static(range(self.dim)):
+            if self.bc_kind[i][d] == FREE:
+                v0 = self.v[i][d]
+                v1 = v0
+                if ti.static(self.damping):
+                    v1 = (v0 * (1.0 - 0.5 * c * dt) + dt * (self.f[i][d] * inv_m)) / (1.0 + 0.5 * c * dt)
+                    vm = ti.cast(0.5 * (v0 + v1), ti.f64)
+                    self.w_damp[i] += ti.cast(c * self.mass[i] * dt, ti.f64) * vm * vm
+                else:
+                    v1 = v0 + dt * (self.f[i][d] * inv_m)
+                self.v[i][d] = v1
+                self.u[i][d] += dt * v1
+            else:
+                u_new = self.bc_base[i][d] + self.bc_dir[i][d] * ti.cast(
+                    self.path_buf[s, self.bc_group[i]], self.real)
+                du = u_new - self.u[i][d]
+                self.w_ext[i] += ti.cast(-0.5 * self.f[i][d] * du, ti.f64)
+                self.v[i][d] = du / dt
+                self.u[i][d] = u_new
+
+    @ti.kernel
+    def kick_drift(self, dt: float, c: float, s: ti.i32):
+        for i in range(self.n_nodes):
+            self.kick_node(i, dt, c, s)
+
+    @ti.kernel
+    def steps_serial(self, n: ti.i32, dt: float, c: float):
+        """n whole steps (kick-drift, cell pass, gather) in one launch, every loop serial."""
+        ti.loop_config(serialize=True)
+        for s in range(n):
+            for i in range(self.n_nodes):
+                self.kick_node(i, dt, c, s)
+            if ti.static(self.forces.atomic):
+                for i in range(self.n_nodes):
+                    self.f[i] = ti.Vector.zero(self.real, self.dim)
+            for cell in range(self.n_cells):
+                self.forces.cell_store(cell, True)
+            for i in range(self.n_nodes):
+                self.forces.gather_node(i, dt, True)
+
+    @ti.kernel
+    def first_bad_node(self) -> ti.i32:
+        """Index of the first node with a non-finite displacement or velocity, or -1."""
+        self.bad[None] = self.n_nodes
+        for i in range(self.n_nodes):
+            ok = True
+            for d in ti.static(range(self.topo.dim)):
+                if not (ti.abs(self.u[i][d]) < self.big and ti.abs(self.v[i][d]) < self.big):
+                    ok = False
+            if not ok:
+                ti.atomic_min(self.bad[None], i)
+        r = self.bad[None]
+        if r == self.n_nodes:
+            r = -1
+        return r
+
+
+def synchronous_velocity(v_half, f, inv_mass, dt, c=0.0):
+    """v_n from v_{n-1/2} and f_n (numpy), consistent with the damped leapfrog."""
+    return (v_half + 0.5 * dt * f * inv_mass[:, None]) / (1.0 + 0.5 * c * dt)
+
+
+def cell_stiffness_rows(points, cells, cal, angles=True):
+    """Gershgorin row sums sum_s |K_rs| per node DOF (n,2) of the reference stiffness.
+
+    Bonds contribute k n n^T blocks, corners lambda g g^T with g = d theta / d x (PHYSICS.md).
+    """
+    x = points[cells]
+    rows = np.zeros((len(cells), 3, 2))
+    for e, (i, j) in enumerate(ref.BOND_NODES):
+        d = x[:, j] - x[:, i]
+        n = d / np.linalg.norm(d, axis=1)[:, None]
+        s = np.abs(n).sum(1)  # |n_x| + |n_y|
+        r = 2.0 * cal.k[:, e][:, None] * np.abs(n) * s[:, None]
+        rows[:, i] += r
+        rows[:, j] += r
+    if angles:
+        for c, (I, J, K) in enumerate(ref.CORNER_NODES):
+            a = x[:, J] - x[:, I]
+            b = x[:, K] - x[:, I]
+            gJ = np.stack([a[:, 1], -a[:, 0]], 1) / (a ** 2).sum(1)[:, None]
+            gK = np.stack([-b[:, 1], b[:, 0]], 1) / (b ** 2).sum(1)[:, None]
+            gI = -(gJ + gK)
+            g = np.stack([gI, gJ, gK], 1)  # (m,3,2) in corner order I, J, K
+            tot = np.abs(g).sum((1, 2))
+            r = cal.lam[:, None, None] * np.abs(g) * tot[:, None, None]
+            for slot, node in enumerate((I, J, K)):
+                rows[:, node] += r[:, slot]
+    out = np.zeros((len(points), 2))
+    np.add.at(out, cells.ravel(), rows.reshape(-1, 2))
+    return out
+
+
+def critical_dt(points, cells, cal, angles=True) -> float:
+    """Stable step bound [s] of the central difference: 2 / omega_max with the Gershgorin
+    bound omega_max^2 <= max_r sum_s |K_rs| / m_r (an upper bound, so the step is safe)."""
+    rows = cell_stiffness_rows(points, cells, cal, angles)
+    w2 = (rows / cal.node_mass[:, None]).max()
+    return 2.0 / math.sqrt(w2)

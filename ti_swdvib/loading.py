@@ -1,0 +1,123 @@
+"""Load paths in time and boundary node selections.
+
+A prescribed boundary group moves its components as u = u_at_start + direction * P(t),
+with P a load path [m] of time t [s]. Quasi-static scenes map their pseudo-time onto real
+time through the loading duration (see the scenes).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+
+class Path:
+    """A scalar displacement history P(t) [m]."""
+
+    def value(self, t: float) -> float:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def __call__(self, t: float) -> float:
+        return self.value(t)
+
+
+@dataclass(frozen=True)
+class Hold(Path):
+    """P(t) = 0: a fixed support."""
+
+    def value(self, t):
+        return 0.0
+
+
+@dataclass(frozen=True)
+class Velocity(Path):
+    """P(t) = velocity (t - t0) for t >= t0 [m/s]: a velocity-prescribed boundary."""
+
+    velocity: float
+    t0: float = 0.0
+
+    def value(self, t):
+        return self.velocity * max(t - self.t0, 0.0)
+
+
+@dataclass(frozen=True)
+class Ramp(Path):
+    """P rises from 0 to ``amplitude`` [m] over ``duration`` [s], then holds.
+
+    ``smooth`` uses a half-cosine in velocity (zero velocity at both ends), which launches
+    fewer stress waves than a linear ramp; ``hold`` = False keeps rising at the final rate.
+    """
+
+    amplitude: float
+    duration: float
+    smooth: bool = False
+    hold: bool = True
+
+    def __post_init__(self):
+        if not self.duration > 0:
+            raise InputError("duration", f"must be > 0 s (got {self.duration})")
+
+    def value(self, t):
+        s = t / self.duration
+        if s <= 0:
+            return 0.0
+        if s >= 1:
+            return self.amplitude * (1.0 if self.hold else s)
+        if self.smooth:
+            return self.amplitude * (s - math.sin(2 * math.pi * s) / (2 * math.pi))
+        return self.amplitude * s
+
+
+@dataclass(frozen=True)
+class PiecewiseLinear(Path):
+    """P(t) interpolated linearly through (times [s], values [m]); constant outside."""
+
+    times: tuple
+    values: tuple
+
+    def __post_init__(self):
+        t = np.asarray(self.times, float)
+        if len(t) < 2 or len(t) != len(self.values):
+            raise InputError("path", "needs >= 2 times and as many values")
+        if np.any(np.diff(t) <= 0):
+            raise InputError("path", "times must increase strictly")
+
+    def value(self, t):
+        return float(np.interp(t, self.times, self.values))
+
+
+def select_nodes(points: np.ndarray, nodes) -> np.ndarray:
+    """Node indices from an index array, a boolean mask or a predicate f(x, y) -> bool array
+    on reference coordinates [m]."""
+    n = len(points)
+    if callable(nodes):
+        mask = np.asarray(nodes(points[:, 0], points[:, 1]), bool)
+        if mask.shape != (n,):
+            raise InputError("nodes", "a predicate must return one bool per node")
+        idx = np.nonzero(mask)[0]
+    else:
+        arr = np.asarray(nodes)
+        if arr.dtype == bool:
+            if arr.shape != (n,):
+                raise InputError("nodes", "a mask must have one entry per node")
+            idx = np.nonzero(arr)[0]
+        else:
+            idx = np.unique(arr.astype(np.int64).ravel())
+    if len(idx) == 0:
+        raise InputError("nodes", "the selection holds no node")
+    if idx.min() < 0 or idx.max() >= n:
+        raise InputError("nodes", f"indices must be in [0, {n - 1}]")
+    return idx
+
+
+def edge_nodes(points: np.ndarray, side: str, tol: float | None = None) -> np.ndarray:
+    """Nodes on a side of the bounding box: 'bottom', 'top', 'left' or 'right'."""
+    lo, hi = points.min(0), points.max(0)
+    if tol is None:
+        tol = 1e-9 * float(np.linalg.norm(hi - lo))
+    axis, ref = {"bottom": (1, lo[1]), "top": (1, hi[1]),
+                 "left": (0, lo[0]), "right": (0, hi[0])}[side]
+    return np.nonzero(np.abs(points[:, axis] - ref) <= tol)[0]

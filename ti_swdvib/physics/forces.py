@@ -1,0 +1,170 @@
+"""The force pass, composed at compile time from the effects a simulation asks for.
+
+Each cell computes the forces of its own bonds and corners on its nodes and writes them to
+its own slots (no float atomics); a node pass then gathers them over a CSR of the cell
+corners at each node, in a fixed order, so results are bitwise reproducible. The atomic
+variant (``assembly="atomic"``) is kept only to measure against.
+"""
+import taichi as ti
+
+from ..state import bind_fields, PRESCRIBED
+from .angle import corner_delta, corner_forces
+from .bond import bond_dissipation, bond_update
+
+
+@ti.data_oriented
+class ForcePass:
+    def __init__(self, topo, model, state, effects, law, real, assembly="gather"):
+        if assembly not in ("gather", "atomic"):
+            raise ValueError("assembly must be 'gather' or 'atomic'")
+        self.topo, self.model, self.state = topo, model, state
+        bind_fields(self, topo, model, state)
+        self.real = real
+        # compile-time switches and constants
+        self.angles = bool(effects.angles)
+        self.plasticity = bool(effects.plasticity)
+        self.fracture = bool(effects.fracture)
+        self.atomic = assembly == "atomic"
+        self.eps_y, self.eps_b, self.alpha = float(law.eps_y), float(law.eps_b), float(law.alpha)
+        self.eps_theta = float(law.eps_theta)
+
+    @ti.func
+    def _cell(self, c, update: ti.template()):
+        """Forces of cell c on its nodes (rows of a NV x dim matrix); updates its state."""
+        nid = self.cell_nodes[c]
+        x = ti.Matrix.zero(self.real, self.NV, self.dim)
+        for a in ti.static(range(self.NV)):
+            x[a, :] = self.X[nid[a]] + self.u[nid[a]]
+        fs = ti.Matrix.zero(self.real, self.NV, self.dim)
+        l0, k, ef = self.l0[c], self.k[c], self.eps_f[c]
+        ep = self.eps_p[c]
+        alive = self.alive[c]
+        for e in ti.static(range(self.NB)):
+            i, j = ti.static(self.bond_nodes[e])
+            d = x[j, :] - x[i, :]
+            l = d.norm()
+            eps = (l - l0[e]) / l0[e]
+            g, ep_e, al = bond_update(eps, ep[e], (alive >> e) & 1 == 1, ef[e], self.eps_y,
+                                      self.eps_b, self.alpha, self.plasticity, self.fracture,
+                                      update)
+            ep[e] = ep_e
+            if not al:
+                alive &= ~(1 << e)
+            F = (k[e] * l0[e] * g / l) * d
+            fs[j, :] -= F
+            fs[i, :] += F
+        released = 0.0
+        if ti.static(self.angles):
+            lam = self.lam[c]
+            th0 = self.theta0[c]
+            for ci in ti.static(range(self.NC)):
+                I, J, K = ti.static(self.corner_nodes[ci])
+                a = x[J, :] - x[I, :]
+                b = x[K, :] - x[I, :]
+                dth = corner_delta(a, b, th0[ci])
+                bit = ti.static(1 << (self.NB + ci))
+                on = (alive & bit) != 0
+                if ti.static(self.fracture and update):
+                    b1, b2 = ti.static(self.corner_bonds[ci])
+                    if on:
+                        ok = ((alive >> b1) & 1 == 1) and ((alive >> b2) & 1 == 1) and \
+                            ti.abs(dth) <= self.eps_theta * th0[ci]
+                        if not ok:
+                            released += 0.5 * lam * dth * dth
+                            alive &= ~bit
+                            on = False
+                torque = lam * dth
+                if not on:
+                    torque = 0.0
+                fJ, fK = corner_forces(a, b, torque)
+                fs[J, :] += fJ
+                fs[K, :] += fK
+                fs[I, :] -= fJ + fK
+        if ti.static(update):
+            self.eps_p[c] = ep
+            self.alive[c] = alive
+            if ti.static(self.angles and self.fracture):
+                if released != 0.0:
+                    self.released[c] += ti.cast(released, ti.f64)
+        return fs
+
+    @ti.func
+    def cell_store(self, c, update: ti.template()):
+        """Forces of cell c into its own slots (or added atomically to its nodes)."""
+        fs = self._cell(c, update)
+        nid = self.cell_nodes[c]
+        for a in ti.static(range(self.NV)):
+            if ti.static(self.atomic):
+                ti.atomic_add(self.f[nid[a]], fs[a, :])
+            else:
+                self.cell_f[c * self.NV + a] = fs[a, :]
+
+    @ti.func
+    def zero_node_forces(self):
+        for i in range(self.n_nodes):
+            self.f[i] = ti.Vector.zero(self.real, self.dim)
+
+    @ti.func
+    def gather_node(self, i, dt, work: ti.template()):
+        """Nodal force of node i from its cell slots (fixed order); with ``work`` also the
+        second half of the trapezoidal work of its prescribed components over the last step."""
+        f = self.f[i]
+        if ti.static(not self.atomic):
+            f = ti.Vector.zero(self.real, self.dim)
+            for p in range(self.node_offsets[i], self.node_offsets[i + 1]):
+                f += self.cell_f[self.node_entries[p]]
+            self.f[i] = f
+        if ti.static(work):
+            for d in ti.static(range(self.dim)):
+                if self.bc_kind[i][d] == PRESCRIBED:
+                    # reaction R = -f; du = v_half dt over the step just taken
+                    self.w_ext[i] += ti.cast(-0.5 * f[d] * self.v[i][d] * dt, ti.f64)
+
+    @ti.kernel
+    def cell_pass(self, update: ti.template()):
+        """Bond and corner forces of every cell at the current displacements."""
+        if ti.static(self.atomic):
+            self.zero_node_forces()
+        for c in range(self.n_cells):
+            self.cell_store(c, update)
+
+    @ti.kernel
+    def gather(self, dt: float, work: ti.template()):
+        for i in range(self.n_nodes):
+            self.gather_node(i, dt, work)
+
+    @ti.kernel
+    def cell_energies(self):
+        """Per cell: stored energy, plastic and fracture dissipation [J] (f64)."""
+        for c in range(self.n_cells):
+            nid = self.cell_nodes[c]
+            x = ti.Matrix.zero(self.real, self.NV, self.dim)
+            for a in ti.static(range(self.NV)):
+                x[a, :] = self.X[nid[a]] + self.u[nid[a]]
+            l0, k, ef, ep = self.l0[c], self.k[c], self.eps_f[c], self.eps_p[c]
+            alive = self.alive[c]
+            stored = ti.f64(0.0)
+            plastic = ti.f64(0.0)
+            frac = self.released[c]
+            for e in ti.static(range(self.NB)):
+                i, j = ti.static(self.bond_nodes[e])
+                al = (alive >> e) & 1 == 1
+                kl2 = ti.cast(k[e] * l0[e] * l0[e], ti.f64)
+                if al:
+                    el = ti.cast(((x[j, :] - x[i, :]).norm() - l0[e]) / l0[e] - ep[e], ti.f64)
+                    stored += 0.5 * kl2 * el * el
+                if ti.static(self.plasticity or self.fracture):
+                    p, fr = bond_dissipation(ep[e], al, ef[e], self.eps_y, self.eps_b,
+                                             self.alpha, self.fracture)
+                    plastic += kl2 * ti.cast(p, ti.f64)
+                    frac += kl2 * ti.cast(fr, ti.f64)
+            if ti.static(self.angles):
+                lam = ti.cast(self.lam[c], ti.f64)
+                th0 = self.theta0[c]
+                for ci in ti.static(range(self.NC)):
+                    I, J, K = ti.static(self.corner_nodes[ci])
+                    if alive & ti.static(1 << (self.NB + ci)) != 0:
+                        dth = ti.cast(corner_delta(x[J, :] - x[I, :], x[K, :] - x[I, :],
+                                                   th0[ci]), ti.f64)
+                        stored += 0.5 * lam * dth * dth
+            self.cell_energy[c] = ti.Vector([stored, plastic, frac])

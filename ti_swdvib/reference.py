@@ -1,0 +1,223 @@
+"""The SW-DVIB cell physics written plainly in numpy: the reference the Taichi kernels are
+tested against, and the baseline of the speed benchmark.
+
+Conventions shared with the kernels (ti_swdvib/physics):
+- triangle cell, counter-clockwise local nodes 0, 1, 2;
+- bond e joins local nodes e and (e+1) % 3; strain eps = (l - l0) / l0;
+- corner i sits at local node i between a = x[i+1] - x[i] and b = x[i+2] - x[i],
+  theta = atan2(a x b, a . b); its bonds are e = i and e = (i+2) % 3;
+- ``alive`` is a bit mask per cell: bit e for bond e, bit 3 + i for corner i.
+Bond forces are in units of k l0 times a strain ("g"), energies of k l0^2 times strain^2.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+NV = 3  # nodes per cell
+NB = 3  # bonds per cell
+NC = 3  # corners per cell
+BOND_NODES = ((0, 1), (1, 2), (2, 0))
+CORNER_NODES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (I, J, K)
+CORNER_BONDS = ((0, 2), (1, 0), (2, 1))
+ALL_ALIVE = (1 << (NB + NC)) - 1
+
+
+@dataclass(frozen=True)
+class BondLaw:
+    """Constants of the piecewise-linear bond law (eps_y = eps_b when plasticity is off)."""
+
+    eps_y: float
+    eps_b: float
+    alpha: float
+    plasticity: bool = True
+    fracture: bool = True
+
+    @property
+    def eps_hat(self):
+        return self.eps_y + self.alpha * (self.eps_b - self.eps_y)
+
+
+def envelope(eps, eps_f, law: BondLaw):
+    """Tensile force envelope g(eps) (force = k l0 g), for eps below eps_f."""
+    eps = np.asarray(eps, float)
+    g = eps.copy()
+    if law.plasticity or law.fracture:
+        hard = law.eps_y + law.alpha * (eps - law.eps_y)
+        g = np.where(eps > law.eps_y, hard, g)
+    if law.fracture:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            soft = law.eps_hat * (eps_f - eps) / (eps_f - law.eps_b)
+        g = np.where(eps > law.eps_b, soft, g)
+    return g
+
+
+def bond_update(eps, eps_p, alive, eps_f, law: BondLaw, update=True):
+    """Return mapping of one step: (g, eps_p_new, alive_new) for arrays of bonds.
+
+    Elastic about eps_p; the force is capped by the envelope (hardening, softening), the
+    bond breaks for good at eps >= eps_f; compression is elastic.
+    """
+    eps = np.asarray(eps, float)
+    eps_p = np.asarray(eps_p, float).copy()
+    alive = np.asarray(alive, bool).copy()
+    newly = np.zeros_like(alive)
+    if law.fracture and update:
+        newly = alive & (eps >= eps_f)
+        alive &= ~newly
+        eps_p = np.where(newly, eps_f, eps_p)  # a broken bond keeps eps_p = eps_f
+    if law.plasticity or law.fracture:
+        trial = eps - eps_p
+        env = envelope(eps, eps_f, law)
+        yielding = trial > env
+        g = np.where(yielding, env, trial)
+        if update:
+            eps_p = np.where(yielding & alive, eps - env, eps_p)
+    else:
+        g = eps.copy()
+    g = np.where(alive, g, 0.0)
+    return g, eps_p, alive
+
+
+def bond_dissipation(eps_p, alive, eps_f, law: BondLaw):
+    """(plastic, fracture) dissipated energy of bonds in units of k l0^2 (strain^2).
+
+    Exact for the piecewise-linear law: the area between the envelope and the elastic
+    unloading line through the bond's current plastic strain.
+    """
+    eps_p = np.asarray(eps_p, float)
+    alive = np.asarray(alive, bool)
+    ey, eb, a = law.eps_y, law.eps_b, law.alpha
+    P_b = (1.0 - a) * (eb - ey) if math.isfinite(eb) else math.inf
+    ph = np.minimum(eps_p, P_b)
+    # hardening: force rises from eps_y to g while eps_p goes 0 -> ph
+    g_h = ey + a * ph / (1.0 - a)
+    plastic = ph * (ey + g_h) * 0.5
+    frac = np.zeros_like(eps_p)
+    if law.fracture and math.isfinite(eb):
+        e_hat = law.eps_hat
+        ps = np.where(alive, eps_p, eps_f)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g_s = e_hat * (eps_f - ps) / (eps_f - P_b)
+        g_s = np.where(ps > P_b, g_s, e_hat)
+        frac = np.where(ps > P_b, (ps - P_b) * (e_hat + g_s) * 0.5, 0.0)
+    return plastic, frac
+
+
+def _wrap(d):
+    return np.where(d > np.pi, d - 2 * np.pi, np.where(d < -np.pi, d + 2 * np.pi, d))
+
+
+def cell_forces(x, l0, k, eps_f, eps_p, alive, theta0, lam, law: BondLaw,
+                angles=True, eps_theta=math.inf, update=True):
+    """Internal forces of cells and their updated state.
+
+    x (m,3,2) current node positions [m]; l0, k, eps_f, eps_p, theta0 (m,3); lam (m,);
+    alive (m,) int bit mask. Returns forces (m,3,2) [N], eps_p (m,3), alive (m,),
+    released (m,) corner energy [J] released by corners that failed in this call.
+    """
+    x = np.asarray(x, float)
+    m = x.shape[0]
+    f = np.zeros((m, 3, 2))
+    alive = np.asarray(alive, np.int64).copy()
+    eps_p = np.asarray(eps_p, float).copy()
+    for e, (i, j) in enumerate(BOND_NODES):
+        d = x[:, j] - x[:, i]
+        l = np.sqrt((d ** 2).sum(-1))
+        eps = (l - l0[:, e]) / l0[:, e]
+        a_e = (alive >> e) & 1 == 1
+        g, eps_p[:, e], a_new = bond_update(eps, eps_p[:, e], a_e, eps_f[:, e], law, update)
+        alive = np.where(a_new, alive, alive & ~(1 << e))
+        F = (k[:, e] * l0[:, e] * g / l)[:, None] * d
+        f[:, j] -= F
+        f[:, i] += F
+    released = np.zeros(m)
+    if angles:
+        for c, (I, J, K) in enumerate(CORNER_NODES):
+            a = x[:, J] - x[:, I]
+            b = x[:, K] - x[:, I]
+            cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+            dot = (a * b).sum(-1)
+            dth = _wrap(np.arctan2(cross, dot) - theta0[:, c])
+            bit = 1 << (NB + c)
+            on = alive & bit != 0
+            if law.fracture and update:
+                b1, b2 = CORNER_BONDS[c]
+                bonds_ok = ((alive >> b1) & 1 == 1) & ((alive >> b2) & 1 == 1)
+                dies = on & ~(bonds_ok & (np.abs(dth) <= eps_theta * theta0[:, c]))
+                released += np.where(dies, 0.5 * lam * dth ** 2, 0.0)
+                alive = np.where(dies, alive & ~bit, alive)
+                on = on & ~dies
+            T = np.where(on, lam * dth, 0.0)
+            a2 = (a ** 2).sum(-1)
+            b2_ = (b ** 2).sum(-1)
+            fJ = -T[:, None] * np.stack([a[:, 1], -a[:, 0]], -1) / a2[:, None]
+            fK = -T[:, None] * np.stack([-b[:, 1], b[:, 0]], -1) / b2_[:, None]
+            f[:, J] += fJ
+            f[:, K] += fK
+            f[:, I] -= fJ + fK
+    return f, eps_p, alive, released
+
+
+def cell_energy(x, l0, k, eps_p, alive, theta0, lam, angles=True):
+    """Stored (recoverable) energy of each cell [J] in its current state."""
+    x = np.asarray(x, float)
+    W = np.zeros(x.shape[0])
+    for e, (i, j) in enumerate(BOND_NODES):
+        l = np.sqrt(((x[:, j] - x[:, i]) ** 2).sum(-1))
+        el = (l - l0[:, e]) / l0[:, e] - eps_p[:, e]
+        W += np.where((alive >> e) & 1 == 1, 0.5 * k[:, e] * l0[:, e] ** 2 * el ** 2, 0.0)
+    if angles:
+        for c, (I, J, K) in enumerate(CORNER_NODES):
+            a = x[:, J] - x[:, I]
+            b = x[:, K] - x[:, I]
+            dth = _wrap(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(-1))
+                        - theta0[:, c])
+            W += np.where(alive & (1 << (NB + c)) != 0, 0.5 * lam * dth ** 2, 0.0)
+    return W
+
+
+def assemble(cells, cell_f, n_nodes):
+    """Nodal internal forces (n,2) [N] from per-cell forces (m,3,2)."""
+    out = np.zeros((n_nodes, 2))
+    np.add.at(out, np.asarray(cells).ravel(), cell_f.reshape(-1, 2))
+    return out
+
+
+class ReferenceModel:
+    """A whole lattice stepped in numpy with the same scheme as the Taichi solver.
+
+    Used to check the kernels on meshes and as the baseline of ``ti-swdvib bench speed``.
+    """
+
+    def __init__(self, points, cells, cal, law: BondLaw, angles=True):
+        self.X = np.asarray(points, float)
+        self.cells = np.asarray(cells)
+        self.cal = cal
+        self.law = law
+        self.angles = angles
+        m = len(self.cells)
+        self.u = np.zeros_like(self.X)
+        self.v = np.zeros_like(self.X)
+        self.eps_p = np.zeros((m, 3))
+        self.alive = np.full(m, ALL_ALIVE, np.int64)
+        self.f = self.forces(update=True)
+
+    def forces(self, update=True):
+        c = self.cal
+        x = (self.X + self.u)[self.cells]
+        f, eps_p, alive, _ = cell_forces(x, c.l0, c.k, c.eps_f, self.eps_p, self.alive,
+                                         c.theta0, c.lam, self.law, self.angles,
+                                         c.eps_theta, update)
+        if update:
+            self.eps_p, self.alive = eps_p, alive
+        return assemble(self.cells, f, len(self.X))
+
+    def step(self, dt, n=1):
+        inv_m = 1.0 / self.cal.node_mass[:, None]
+        for _ in range(n):
+            self.v += dt * self.f * inv_m
+            self.u += dt * self.v
+            self.f = self.forces(update=True)

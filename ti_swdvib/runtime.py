@@ -1,0 +1,65 @@
+"""One Taichi runtime per process, (re)initialised for the arch and precision asked for.
+
+Taichi's float literals take the runtime's default float type, so f32 and f64 runs need
+their own runtime: a Simulation with another arch or precision re-initialises Taichi,
+and simulations made before it refuse further use with a clear error.
+"""
+from __future__ import annotations
+
+import os
+
+from .errors import InputError
+
+ARCHS = ("cpu", "cuda", "vulkan")
+PRECISIONS = ("f32", "f64")
+
+_current = {"key": None, "epoch": 0}
+
+
+def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = None) -> int:
+    """Initialise Taichi for (arch, precision) if it is not already; returns the epoch."""
+    import taichi as ti
+
+    if arch not in ARCHS:
+        raise InputError("arch", f"must be one of {', '.join(ARCHS)} (got {arch!r})")
+    if precision not in PRECISIONS:
+        raise InputError("precision", f"must be f32 or f64 (got {precision!r})")
+    if cpu_threads is None:
+        env = os.environ.get("TI_SWDVIB_THREADS")
+        cpu_threads = int(env) if env else None
+    key = (arch, precision, cpu_threads)
+    if _current["key"] == key:
+        return _current["epoch"]
+    kwargs = dict(
+        arch=getattr(ti, arch),
+        default_fp=ti.f32 if precision == "f32" else ti.f64,
+        default_ip=ti.i32,
+        # fast-math lets LLVM contract and reorder float ops; keeping it off makes a disabled
+        # effect and the same effect made inert give the same bits
+        fast_math=False,
+        random_seed=0,
+        log_level=ti.WARN,
+        offline_cache=True,
+    )
+    if cpu_threads:
+        kwargs["cpu_max_num_threads"] = int(cpu_threads)
+    try:
+        ti.init(**kwargs)
+    except Exception as exc:  # an arch that is not there
+        raise InputError("arch", f"Taichi could not start on {arch!r}: {exc}".splitlines()[0])
+    if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
+        raise InputError("arch", f"{arch!r} is not available on this machine (Taichi fell back to cpu)")
+    _current["key"] = key
+    _current["epoch"] += 1
+    return _current["epoch"]
+
+
+def epoch() -> int:
+    return _current["epoch"]
+
+
+def check(sim_epoch: int):
+    if sim_epoch != _current["epoch"]:
+        raise RuntimeError(
+            "this Simulation's Taichi runtime was replaced by one for another arch or "
+            "precision (one runtime per process): build the Simulation again")

@@ -1,0 +1,357 @@
+"""Simulation: builds the fields of a mesh and material, steps them, reports energies.
+
+    sim = Simulation(mesh, material, effects=("angles", "plasticity", "fracture"))
+    sim.fix(lambda x, y: y == 0, "y")
+    top = sim.prescribe(lambda x, y: y == y.max(), Ramp(1e-4, 1e-3), components="y")
+    sim.step(1000); sim.energies(); sim.reaction(top)
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+from . import runtime
+from .effects import Effects
+from .errors import InputError, InstabilityError
+from .loading import Hold, Path, select_nodes
+from .material import Material, calibrate
+
+#: meshes with at most this many cells step in serial batches (launch overhead dominates)
+SERIAL_BELOW = 4000
+
+ENERGY_KEYS = ("kinetic", "stored", "plastic", "fracture", "damping", "external", "balance_error")
+
+
+class Simulation:
+    """An explicit-dynamics SW-DVIB lattice (SI units: m, s, kg, N, J).
+
+    mesh       a Mesh (or any object with ``points`` (n,2) [m] and CCW ``cells`` (m,3))
+    material   a Material
+    effects    names of the effects compiled in: angles, plasticity, fracture, damping
+    dt         time step [s]; None = dt_safety x critical_dt; above critical_dt is an error
+    damping    mass-proportional damping coefficient c [1/s] (needs the damping effect)
+    precision  "f64" or "f32"; arch "cpu", "cuda" or "vulkan"
+    assembly   "gather" (deterministic, default) or "atomic" (for measurements only)
+    """
+
+    def __init__(self, mesh, material: Material, effects=("angles", "plasticity", "fracture"),
+                 dt=None, precision="f64", arch="cpu", damping=0.0, dt_safety=0.9,
+                 assembly="gather", strict_crack_band=False, serial_below=None):
+        self.epoch = runtime.ensure(arch, precision)
+        import taichi as ti
+
+        from .integrator import Verlet, critical_dt
+        from .physics.forces import ForcePass
+        from .state import Model, State, Topology
+
+        if not isinstance(material, Material):
+            raise InputError("material", "must be a ti_swdvib.Material")
+        self.mesh = mesh
+        self.material = material
+        self.effects = Effects.of(effects)
+        self.precision, self.arch = precision, arch
+        self.real = ti.f32 if precision == "f32" else ti.f64
+        self.points = np.ascontiguousarray(mesh.points, dtype=np.float64)
+        self.cells = np.ascontiguousarray(mesh.cells, dtype=np.int64)
+        self.topo = Topology(self.points.shape[1])
+        damping = float(damping)
+        if damping < 0 or not math.isfinite(damping):
+            raise InputError("damping", f"must be a finite number >= 0 1/s (got {damping})")
+        if damping > 0 and not self.effects.damping:
+            raise InputError("damping", "a damping coefficient needs the 'damping' effect")
+        self.damping = damping
+        self.cal = calibrate(material, self.points, self.cells, self.effects.plasticity,
+                             self.effects.fracture, strict=strict_crack_band)
+        self.critical_dt = critical_dt(self.points, self.cells, self.cal, self.effects.angles)
+        if dt is None:
+            if not (0 < dt_safety <= 1):
+                raise InputError("dt_safety", f"must be in (0, 1] (got {dt_safety})")
+            dt = dt_safety * self.critical_dt
+        else:
+            dt = float(dt)
+            if not dt > 0:
+                raise InputError("dt", f"must be > 0 s (got {dt})")
+            if dt > self.critical_dt:
+                raise InputError("dt", f"{dt:.4g} s is above the critical time step "
+                                 f"{self.critical_dt:.4g} s of this mesh and material")
+        self.dt = dt
+        if hasattr(mesh, "incidence"):
+            incidence = mesh.incidence()
+        else:
+            incidence = _incidence(self.cells, len(self.points))
+        self.model = Model(self.topo, self.points, self.cells, self.cal, incidence, self.real)
+        self.state = State(self.topo, len(self.points), len(self.cells), self.real)
+        self.forces = ForcePass(self.topo, self.model, self.state, self.effects, self.cal,
+                                self.real, assembly)
+        self.integrator = Verlet(self.topo, self.model, self.state, self.forces,
+                                 self.effects.damping, self.real)
+        # small meshes step in serial batches: one launch per batch instead of three per step
+        self.batched = len(self.cells) <= serial_below if serial_below is not None \
+            else len(self.cells) <= SERIAL_BELOW
+        self.time = 0.0
+        self.n_steps = 0
+        self.groups: list[dict] = []
+        self._bc_kind = np.zeros((len(self.points), 2), np.int32)
+        self._initial_energy = 0.0
+        self.forces.cell_pass(True)
+        self.forces.gather(self.dt, False)
+
+    # -- sizes ---------------------------------------------------------------------------
+    @property
+    def n_nodes(self) -> int:
+        return len(self.points)
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.cells)
+
+    @property
+    def n_bonds(self) -> int:
+        return self.topo.NB * len(self.cells)
+
+    # -- boundary conditions -------------------------------------------------------------
+    def prescribe(self, nodes, path: Path, direction=(0.0, 1.0), components="xy") -> int:
+        """Prescribe ``components`` of ``nodes`` to follow u = u_now + direction * path(t).
+
+        nodes: index array, bool mask or predicate f(x, y) on reference coordinates [m].
+        Returns the group id (for ``reaction``). A velocity boundary is ``Velocity(v)``.
+        """
+        runtime.check(self.epoch)
+        if not isinstance(path, Path):
+            raise InputError("path", "must be a ti_swdvib.loading Path (Hold, Ramp, Velocity, ...)")
+        idx = select_nodes(self.points, nodes)
+        comps = [{"x": 0, "y": 1}[c] for c in components] if isinstance(components, str) \
+            else [int(c) for c in components]
+        if not comps or any(c not in (0, 1) for c in comps):
+            raise InputError("components", "must name x and/or y")
+        from .state import MAX_GROUPS, PRESCRIBED
+        if len(self.groups) >= MAX_GROUPS:
+            raise InputError("boundary", f"at most {MAX_GROUPS} prescribed groups")
+        gid = len(self.groups)
+        direction = np.asarray(direction, float)
+        M = self.model
+        kind = M.bc_kind.to_numpy()
+        group = M.bc_group.to_numpy()
+        base = M.bc_base.to_numpy()
+        dirs = M.bc_dir.to_numpy()
+        u = self.state.u.to_numpy()
+        for c in comps:
+            kind[idx, c] = PRESCRIBED
+            base[idx, c] = u[idx, c] - direction[c] * path(self.time)
+            dirs[idx, c] = direction[c]
+        group[idx] = gid
+        M.bc_kind.from_numpy(kind)
+        M.bc_group.from_numpy(group)
+        M.bc_base.from_numpy(base)
+        M.bc_dir.from_numpy(dirs)
+        self._bc_kind = kind
+        self.groups.append({"nodes": idx, "components": comps, "path": path,
+                            "direction": direction})
+        return gid
+
+    def fix(self, nodes, components="xy") -> int:
+        """Hold ``components`` of ``nodes`` where they are now."""
+        return self.prescribe(nodes, Hold(), (1.0, 1.0), components)
+
+    def _path_vector(self, t):
+        from .state import MAX_GROUPS
+        p = np.zeros(MAX_GROUPS)
+        for g, grp in enumerate(self.groups):
+            p[g] = grp["path"](t)
+        return p
+
+    # -- stepping ------------------------------------------------------------------------
+    def step(self, n: int = 1, check_every: int = 1000):
+        """Advance n steps of dt. Checks the state for NaN/Inf every ``check_every`` steps and
+        at the end; raises InstabilityError naming the step, node, dt and critical dt."""
+        runtime.check(self.epoch)
+        from .integrator import BATCH
+        n = int(n)
+        if n < 0:
+            raise InputError("n", f"must be >= 0 (got {n})")
+        integ, forces = self.integrator, self.forces
+        dt, c = self.dt, self.damping
+        every = check_every if check_every else n
+        done = 0
+        while done < n:
+            # up to the next finiteness check, at most one path buffer of steps
+            todo = min(n - done, BATCH, every - (self.n_steps % every) if every else BATCH)
+            t_next = (self.n_steps + 1 + np.arange(todo)) * dt
+            buf = np.zeros((BATCH, len(self._path_vector(0.0))))
+            for g, grp in enumerate(self.groups):
+                buf[:todo, g] = [grp["path"](t) for t in t_next]
+            integ.path_buf.from_numpy(buf)
+            if self.batched:
+                integ.steps_serial(todo, dt, c)
+            else:
+                for s in range(todo):
+                    integ.kick_drift(dt, c, s)
+                    forces.cell_pass(True)
+                    forces.gather(dt, True)
+            self.n_steps += todo
+            self.time = self.n_steps * dt
+            done += todo
+            if check_every and self.n_steps % every == 0:
+                self.check_finite()
+        if n and check_every:
+            self.check_finite()
+
+    def residual(self) -> float:
+        """Out-of-balance force of the free components relative to the reactions [-]."""
+        f = self.state.f.to_numpy().astype(np.float64)
+        free = self._bc_kind == 0
+        scale = np.linalg.norm(np.where(free, 0.0, f))
+        if scale == 0:
+            scale = np.linalg.norm(f) or 1.0
+        return float(np.linalg.norm(np.where(free, f, 0.0)) / scale)
+
+    def relax(self, tol: float = 1e-8, max_steps: int = 200_000, every: int = 100) -> int:
+        """Step (with the damping set) until residual() < tol; returns the steps taken.
+        Dynamic relaxation to a static equilibrium: needs the damping effect and c > 0."""
+        if not (self.effects.damping and self.damping > 0):
+            raise InputError("damping", "relax() needs the damping effect and a coefficient > 0")
+        taken = 0
+        while taken < max_steps:
+            self.step(every)
+            taken += every
+            if self.residual() < tol:
+                return taken
+        raise RuntimeError(f"relax: residual {self.residual():.3g} above {tol:g} "
+                           f"after {taken} steps")
+
+    def check_finite(self):
+        bad = self.integrator.first_bad_node()
+        if bad >= 0:
+            raise InstabilityError(
+                f"non-finite state at step {self.n_steps} (t = {self.time:.6g} s): first bad "
+                f"node {bad} at {self.points[bad].tolist()}; dt = {self.dt:.4g} s, critical "
+                f"dt = {self.critical_dt:.4g} s")
+
+    # -- state access --------------------------------------------------------------------
+    @property
+    def displacements(self) -> np.ndarray:
+        """Nodal displacements (n,2) [m]."""
+        runtime.check(self.epoch)
+        return self.state.u.to_numpy().astype(np.float64)
+
+    def set_displacements(self, u):
+        """Impose displacements (n,2) [m]. The bonds respond as to a load step (their plastic
+        strains and failures update); forces are recomputed."""
+        runtime.check(self.epoch)
+        u = np.asarray(u, np.float64)
+        if u.shape != self.points.shape or not np.all(np.isfinite(u)):
+            raise InputError("u", f"must be a finite array of shape {self.points.shape}")
+        self.state.u.from_numpy(u.astype(self._npreal))
+        self.forces.cell_pass(True)
+        self.forces.gather(self.dt, False)
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Nodal velocities (n,2) [m/s] at the current time (synchronised with u)."""
+        from .integrator import synchronous_velocity
+        runtime.check(self.epoch)
+        v = self.state.v.to_numpy().astype(np.float64)
+        f = self.state.f.to_numpy().astype(np.float64)
+        vs = synchronous_velocity(v, f, 1.0 / self.cal.node_mass, self.dt, self.damping)
+        return np.where(self._bc_kind == 0, vs, v)
+
+    def set_velocities(self, v):
+        """Set the current velocities (n,2) [m/s] of the free components."""
+        runtime.check(self.epoch)
+        v = np.asarray(v, np.float64)
+        if v.shape != self.points.shape or not np.all(np.isfinite(v)):
+            raise InputError("v", f"must be a finite array of shape {self.points.shape}")
+        f = self.state.f.to_numpy().astype(np.float64)
+        a = f / self.cal.node_mass[:, None]
+        # v_{n-1/2} such that the synchronous velocity at t_n is v
+        vh = v * (1.0 + 0.5 * self.damping * self.dt) - 0.5 * self.dt * a
+        self.state.v.from_numpy(vh.astype(self._npreal))
+        if self.n_steps == 0:
+            self._initial_energy = self._kinetic() + self._cell_energy_totals()[0]
+
+    def internal_forces(self) -> np.ndarray:
+        """Force the lattice exerts on each node (n,2) [N], = -dW/dx at the current state."""
+        runtime.check(self.epoch)
+        return self.state.f.to_numpy().astype(np.float64)
+
+    def evaluate_forces(self) -> np.ndarray:
+        """Internal forces at the current displacements without updating bond states (n,2) [N]."""
+        runtime.check(self.epoch)
+        S = self.state
+        saved = S.f.to_numpy(), S.cell_f.to_numpy()
+        self.forces.cell_pass(False)
+        self.forces.gather(self.dt, False)
+        f = S.f.to_numpy().astype(np.float64)
+        # the next step must start from the forces of the update pass, bit for bit
+        S.f.from_numpy(saved[0])
+        S.cell_f.from_numpy(saved[1])
+        return f
+
+    def reaction(self, group: int) -> np.ndarray:
+        """Total reaction force (2,) [N] the boundary applies to group ``group``'s
+        prescribed components (zero in the others)."""
+        runtime.check(self.epoch)
+        g = self.groups[group]
+        f = self.state.f.to_numpy().astype(np.float64)[g["nodes"]]
+        r = np.zeros(2)
+        for c in g["components"]:
+            r[c] = -f[:, c].sum()
+        return r
+
+    # -- energies, damage ----------------------------------------------------------------
+    @property
+    def _npreal(self):
+        return np.float32 if self.precision == "f32" else np.float64
+
+    def _kinetic(self) -> float:
+        v = self.velocities
+        free = self._bc_kind == 0
+        return float(0.5 * (self.cal.node_mass[:, None] * np.where(free, v, 0.0) ** 2).sum())
+
+    def _cell_energy_totals(self):
+        self.forces.cell_energies()
+        e = self.state.cell_energy.to_numpy()
+        return e[:, 0].sum(), e[:, 1].sum(), e[:, 2].sum()
+
+    def energies(self) -> dict:
+        """Energies [J]: kinetic, stored (elastic), plastic and fracture dissipation, damping
+        work, external work, and the balance error (W_ext + E_0 - all the others) relative
+        to max(|W_ext| + E_0, stored + kinetic + dissipated)."""
+        runtime.check(self.epoch)
+        stored, plastic, fracture = self._cell_energy_totals()
+        kinetic = self._kinetic()
+        damping = float(self.state.w_damp.to_numpy().sum())
+        external = float(self.state.w_ext.to_numpy().sum())
+        out = kinetic + stored + plastic + fracture + damping
+        inp = external + self._initial_energy
+        scale = max(abs(external) + abs(self._initial_energy), out, 1e-300)
+        return {"kinetic": kinetic, "stored": float(stored), "plastic": float(plastic),
+                "fracture": float(fracture), "damping": damping, "external": external,
+                "balance_error": (inp - out) / scale}
+
+    def bond_states(self) -> dict:
+        """eps_p (m,3), bond_alive (m,3) bool, corner_alive (m,3) bool."""
+        runtime.check(self.epoch)
+        alive = self.state.alive.to_numpy()
+        NB = self.topo.NB
+        bits = (alive[:, None] >> np.arange(NB + self.topo.NC)) & 1
+        return {"eps_p": self.state.eps_p.to_numpy().astype(np.float64),
+                "bond_alive": bits[:, :NB].astype(bool), "corner_alive": bits[:, NB:].astype(bool)}
+
+    def broken_bonds(self) -> int:
+        """Number of broken bonds (each cell owns its bonds, so a mesh edge counts twice)."""
+        return int((~self.bond_states()["bond_alive"]).sum())
+
+    def damage(self) -> np.ndarray:
+        """Per-cell damage (m,): the fraction of the cell's bonds that are broken."""
+        return (~self.bond_states()["bond_alive"]).mean(axis=1)
+
+
+def _incidence(cells, n):
+    flat = cells.ravel()
+    order = np.argsort(flat, kind="stable")
+    offsets = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=offsets[1:])
+    return offsets, order
