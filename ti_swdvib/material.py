@@ -119,8 +119,12 @@ class Material:
 
     @property
     def mu3(self) -> float:
-        """Shear modulus carried by the corner angles [Pa] (PHYSICS.md: mu - K2/2)."""
-        return max(self.mu - 0.5 * self.K2, 0.0)
+        """Shear modulus carried by the corner angles [Pa] (PHYSICS.md: mu - K2/2), in a
+        closed form that is exactly 0 at the Poisson limit."""
+        E, nu = self.E, self.nu
+        if self.plane == "stress":
+            return max(E * (1.0 - 3.0 * nu) / (4.0 * (1.0 - nu * nu)), 0.0)
+        return max(E * (1.0 - 4.0 * nu) / (4.0 * (1.0 + nu) * (1.0 - 2.0 * nu)), 0.0)
 
     @property
     def E_plane(self) -> float:

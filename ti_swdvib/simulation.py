@@ -306,9 +306,15 @@ class Simulation:
         return np.float32 if self.precision == "f32" else np.float64
 
     def _kinetic(self) -> float:
-        v = self.velocities
+        """Kinetic energy at t_n of the free components [J], as the leapfrog conserves it:
+        1/2 m v_{n-1/2} . v_{n+1/2} (exactly conserved with the potential energy for a
+        linear lattice, where 1/2 m v_n^2 would oscillate by O((omega dt)^2))."""
+        vm = self.state.v.to_numpy().astype(np.float64)
+        a = self.state.f.to_numpy().astype(np.float64) / self.cal.node_mass[:, None]
+        c, dt = self.damping, self.dt
+        vp = (vm * (1.0 - 0.5 * c * dt) + dt * a) / (1.0 + 0.5 * c * dt)
         free = self._bc_kind == 0
-        return float(0.5 * (self.cal.node_mass[:, None] * np.where(free, v, 0.0) ** 2).sum())
+        return float(0.5 * (self.cal.node_mass[:, None] * np.where(free, vm * vp, 0.0)).sum())
 
     def _cell_energy_totals(self):
         self.forces.cell_energies()

@@ -1,0 +1,151 @@
+"""Explicit dynamics: wave speed, energy conservation, stable step, determinism, and the
+compile-time effect selection."""
+import math
+
+import numpy as np
+import pytest
+
+from meshes import grid
+from ti_swdvib import InputError, Material, Ramp, Velocity, reference as ref
+from ti_swdvib.geometry import rectangle
+from ti_swdvib.loading import edge_nodes
+from ti_swdvib.simulation import Simulation
+
+ROCK = Material(E=30e9, nu=0.2, rho=2700, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=100.0)
+
+
+def test_p_wave_arrival_within_3_percent():
+    L, Hb, h = 0.6, 0.02, 2.5e-3
+    mesh = rectangle(L, Hb, h)
+    mat = Material(E=30e9, nu=0.2, rho=2700, eps_y=1.0, eps_b=2.0)
+    sim = Simulation(mesh, mat, effects=("angles",))
+    X = mesh.points
+    sim.fix(edge_nodes(X, "bottom"), "y")  # rollers: a 1D (P) wave in the 2D medium
+    sim.fix(edge_nodes(X, "top"), "y")
+    c = mat.wave_speed
+    rise = 15 * h / c
+    A = 1e-7
+    sim.prescribe(edge_nodes(X, "left"), Ramp(A, rise, smooth=True), direction=(1, 0),
+                  components="x")
+    x_st = 0.4
+    station = np.nonzero(np.abs(X[:, 0] - x_st) < 0.6 * h)[0]
+    assert len(station) >= 3
+    t_end = (x_st / c + rise) * 1.3
+    times, disp = [], []
+    while sim.time < t_end:
+        sim.step(20)
+        times.append(sim.time)
+        disp.append(sim.displacements[station, 0].mean())
+    times, disp = np.array(times), np.array(disp)
+    i = np.argmax(disp >= 0.5 * A)
+    t_half = np.interp(0.5 * A, disp[i - 1:i + 1], times[i - 1:i + 1])
+    x_mean = X[station, 0].mean()
+    c_meas = x_mean / (t_half - 0.5 * rise)  # half amplitude leaves the end at rise/2
+    print(f"P wave: measured {c_meas:.1f} m/s, c_d {c:.1f} m/s, error {c_meas / c - 1:+.4f}")
+    assert abs(c_meas / c - 1) < 0.03
+
+
+def test_free_vibration_energy_drift():
+    mesh = grid(12, 24, 0.05, 0.1, jitter=0.25)
+    mat = Material(E=30e9, nu=0.2, rho=2700, eps_y=1.0, eps_b=2.0)
+    sim = Simulation(mesh, mat, effects=("angles",))
+    X = mesh.points
+    # a smooth initial velocity field, no supports (free-free)
+    v0 = 1e-2 * np.c_[np.sin(math.pi * X[:, 1] / 0.1), np.cos(math.pi * X[:, 0] / 0.05)]
+    sim.set_velocities(v0)
+    E0 = sim.energies()["kinetic"]
+    drift = []
+    for _ in range(20):
+        sim.step(500)
+        e = sim.energies()
+        drift.append((e["kinetic"] + e["stored"]) / E0 - 1)
+    assert sim.n_steps == 10_000
+    assert max(abs(d) for d in drift) < 1e-4, drift
+    assert abs(sim.energies()["balance_error"]) < 1e-4
+
+
+def test_dt_above_critical_and_bad_material_refused():
+    mesh = grid(4, 4, 0.01, 0.01)
+    sim = Simulation(mesh, ROCK)
+    with pytest.raises(InputError, match="critical"):
+        Simulation(mesh, ROCK, dt=1.01 * sim.critical_dt)
+    Simulation(mesh, ROCK, dt=0.99 * sim.critical_dt)
+    for kw, field in ((dict(nu=0.34), "nu"), (dict(nu=0.26, plane="strain"), "nu"),
+                      (dict(E=0.0), "E"), (dict(eps_b=5e-4), "eps_b"), (dict(alpha=1.0), "alpha"),
+                      (dict(G_F=-1.0), "G_F"), (dict(rho=-1.0), "rho"), (dict(plane="3d"), "plane")):
+        with pytest.raises(InputError) as err:
+            ROCK.replace(**kw)
+        assert str(err.value).startswith(field + ":") and "\n" not in str(err.value)
+    with pytest.raises(InputError, match="effects"):
+        Simulation(mesh, ROCK, effects=("angles", "viscosity"))
+
+
+def test_critical_dt_is_a_true_bound():
+    """Just above critical the undamped lattice blows up; at 0.95 it stays bounded."""
+    mesh = grid(6, 6, 0.01, 0.01, jitter=0.2)
+    mat = Material(E=30e9, nu=0.2, eps_y=1.0, eps_b=2.0)
+    base = Simulation(mesh, mat, effects=("angles",))
+    rng = np.random.default_rng(0)
+    u0 = 1e-9 * rng.normal(size=mesh.points.shape)
+    stable = Simulation(mesh, mat, effects=("angles",), dt=0.95 * base.critical_dt)
+    stable.set_displacements(u0)
+    stable.step(20000)
+    assert np.abs(stable.displacements).max() < 1e-7
+    # the Gershgorin bound is conservative but not wildly: twice the step is unstable
+    import ti_swdvib.simulation as simmod
+    crit = base.critical_dt
+    unstable = Simulation(mesh, mat, effects=("angles",), dt=crit)
+    unstable.dt = 2.0 * crit  # bypass the guard on purpose
+    unstable.set_displacements(u0)
+    with pytest.raises(simmod.InstabilityError, match="non-finite state at step"):
+        unstable.step(20000)
+
+
+def _pull_run(effects, material, steps=2000, damping=0.0, **kw):
+    mesh = grid(8, 16, 0.01, 0.02, jitter=0.2, seed=3)
+    sim = Simulation(mesh, material, effects=effects, damping=damping, **kw)
+    X = mesh.points
+    sim.fix(edge_nodes(X, "bottom"), "y")
+    sim.fix(np.argmin(X[:, 0] + X[:, 1]), "x")
+    sim.prescribe(edge_nodes(X, "top"), Velocity(2.0), components="y")
+    sim.step(steps)
+    return sim
+
+
+def test_effects_off_equal_effects_inert_bitwise():
+    base = dict(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=50.0)
+    full = ("angles", "plasticity", "fracture", "damping")
+    cases = [
+        # (effects off, same physics with the effect compiled in but inert)
+        (("angles", "fracture", "damping"), full, dict(eps_y=3e-3)),            # plasticity
+        (("angles", "plasticity", "damping"), full, dict(eps_b=math.inf)),      # fracture
+        (("angles", "plasticity", "fracture"), full, {}),                       # damping, c = 0
+        (("plasticity", "fracture"), ("angles", "plasticity", "fracture"),
+         dict(nu=1 / 3)),                                                       # angles, lambda = 0
+    ]
+    for off, on, inert in cases:
+        m_off = Material(**{**base, **inert}) if "angles" not in off else Material(**base)
+        if "angles" not in off:
+            m_on = m_off
+        else:
+            m_on = Material(**{**base, **inert})
+        a = _pull_run(off, m_off)
+        b = _pull_run(on, m_on)
+        assert a.broken_bonds() > 0 or "fracture" not in off
+        assert np.array_equal(a.displacements, b.displacements), (off, on)
+        assert np.array_equal(a.state.eps_p.to_numpy(), b.state.eps_p.to_numpy())
+        bits = ref.ALL_ALIVE if "angles" in off else 0b111  # corners only exist with angles
+        assert np.array_equal(a.state.alive.to_numpy() & bits, b.state.alive.to_numpy() & bits)
+
+
+def test_two_runs_bitwise_identical_with_fracture():
+    runs = [_pull_run(("angles", "plasticity", "fracture"), ROCK, serial_below=0)
+            for _ in range(2)]
+    assert runs[0].broken_bonds() > 0
+    assert np.array_equal(runs[0].displacements, runs[1].displacements)
+    assert np.array_equal(runs[0].state.alive.to_numpy(), runs[1].state.alive.to_numpy())
+    # the serial batched stepping gives the same bits as one launch per pass
+    batched = _pull_run(("angles", "plasticity", "fracture"), ROCK, serial_below=10**9)
+    assert np.array_equal(runs[0].displacements, batched.displacements)
+    e = runs[0].energies()
+    assert e["fracture"] > 0 and e["plastic"] > 0
