@@ -34,7 +34,6 @@ class Verlet:
         self.forces = forces
         self.damping = bool(damping)
         self.real = real
-        self.big = 1e30 if real == ti.f32 else 1e300
         # load path values of the prescribed groups at t_{n+1} of each step of a batch
         self.path_buf = ti.field(ti.f64, (BATCH, MAX_GROUPS))
 
@@ -82,14 +81,25 @@ class Verlet:
             for i in range(self.n_nodes):
                 self.forces.gather_node(i, dt, True)
 
+    @ti.func
+    def _finite(self, x):
+        """True unless x is Inf or NaN, read from the exponent bits: comparisons cannot be
+        trusted for NaN under fast-math."""
+        ok = True
+        if ti.static(self.real == ti.f32):
+            ok = (ti.bit_cast(x, ti.u32) & ti.u32(0x7F800000)) != ti.u32(0x7F800000)
+        else:
+            ok = (ti.bit_cast(x, ti.u64) & ti.u64(0x7FF0000000000000)) != ti.u64(0x7FF0000000000000)
+        return ok
+
     @ti.kernel
     def first_bad_node(self) -> ti.i32:
         """Index of the first node with a non-finite displacement or velocity, or -1."""
         self.bad[None] = self.n_nodes
         for i in range(self.n_nodes):
             ok = True
-            for d in ti.static(range(self.topo.dim)):
-                if not (ti.abs(self.u[i][d]) < self.big and ti.abs(self.v[i][d]) < self.big):
+            for d in ti.static(range(self.dim)):
+                if not (self._finite(self.u[i][d]) and self._finite(self.v[i][d])):
                     ok = False
             if not ok:
                 ti.atomic_min(self.bad[None], i)

@@ -36,7 +36,7 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
         default_ip=ti.i32,
         # fast-math lets LLVM contract and reorder float ops; keeping it off makes a disabled
         # effect and the same effect made inert give the same bits
-        fast_math=False,
+        fast_math=True,
         random_seed=0,
         log_level=ti.WARN,
         offline_cache=True,

@@ -81,7 +81,8 @@ class Simulation:
             incidence = mesh.incidence()
         else:
             incidence = _incidence(self.cells, len(self.points))
-        self.model = Model(self.topo, self.points, self.cells, self.cal, incidence, self.real)
+        self.model = Model(self.topo, self.points, self.cells, self.cal, incidence, self.real,
+                           self.effects)
         self.state = State(self.topo, len(self.points), len(self.cells), self.real)
         self.forces = ForcePass(self.topo, self.model, self.state, self.effects, self.cal,
                                 self.real, assembly)

@@ -16,6 +16,14 @@ from . import reference as ref
 #: most boundary groups (each with its own load path) a simulation may have
 MAX_GROUPS = 8
 FREE, PRESCRIBED = 0, 1
+#: stands for "never" (eps_f, eps_b or eps_theta = inf) in the kernels: fast-math code may
+#: assume no infinities, and 1e30 is finite in f32 and far beyond any strain
+NEVER = 1e30
+
+
+def finite(x):
+    """x with inf replaced by NEVER (a float or an array)."""
+    return np.minimum(x, NEVER) if isinstance(x, np.ndarray) else min(float(x), NEVER)
 
 
 class Topology:
@@ -33,9 +41,13 @@ class Topology:
 
 
 class Model:
-    """What does not change while a simulation runs (set once from numpy)."""
+    """What does not change while a simulation runs (set once from numpy).
 
-    def __init__(self, topo: Topology, points, cells, cal, incidence, real):
+    Fields of an effect that is not simulated are not allocated (eps_f without fracture,
+    theta0 and lam without angles): the compiled passes cannot read them.
+    """
+
+    def __init__(self, topo: Topology, points, cells, cal, incidence, real, effects):
         n, m = len(points), len(cells)
         d, NV, NB, NC = topo.dim, topo.NV, topo.NB, topo.NC
         self.n_nodes, self.n_cells = n, m
@@ -45,9 +57,11 @@ class Model:
         self.cell_nodes = ti.Vector.field(NV, ti.i32, m)
         self.l0 = ti.Vector.field(NB, real, m)          # bond reference length [m]
         self.k = ti.Vector.field(NB, real, m)           # bond stiffness [N/m]
-        self.eps_f = ti.Vector.field(NB, real, m)       # bond failure strain [-]
-        self.theta0 = ti.Vector.field(NC, real, m)      # corner reference angle [rad]
-        self.lam = ti.field(real, m)                    # corner stiffness [J/rad^2]
+        if effects.fracture:
+            self.eps_f = ti.Vector.field(NB, real, m)   # bond failure strain [-]
+        if effects.angles:
+            self.theta0 = ti.Vector.field(NC, real, m)  # corner reference angle [rad]
+            self.lam = ti.field(real, m)                # corner stiffness [J/rad^2]
         offsets, entries = incidence
         self.node_offsets = ti.field(ti.i32, n + 1)     # CSR of cell corners at each node
         self.node_entries = ti.field(ti.i32, max(len(entries), 1))
@@ -65,9 +79,11 @@ class Model:
         self.cell_nodes.from_numpy(cells.astype(np.int32))
         self.l0.from_numpy(cal.l0.astype(_np(real)))
         self.k.from_numpy(cal.k.astype(_np(real)))
-        self.eps_f.from_numpy(cal.eps_f.astype(_np(real)))
-        self.theta0.from_numpy(cal.theta0.astype(_np(real)))
-        self.lam.from_numpy(cal.lam.astype(_np(real)))
+        if effects.fracture:
+            self.eps_f.from_numpy(finite(cal.eps_f).astype(_np(real)))
+        if effects.angles:
+            self.theta0.from_numpy(cal.theta0.astype(_np(real)))
+            self.lam.from_numpy(cal.lam.astype(_np(real)))
         self.node_offsets.from_numpy(offsets.astype(np.int32))
         if len(entries):
             self.node_entries.from_numpy(entries.astype(np.int32))

@@ -7,7 +7,7 @@ variant (``assembly="atomic"``) is kept only to measure against.
 """
 import taichi as ti
 
-from ..state import bind_fields, PRESCRIBED
+from ..state import PRESCRIBED, bind_fields, finite
 from .angle import corner_delta, corner_forces
 from .bond import bond_dissipation, bond_update
 
@@ -25,8 +25,19 @@ class ForcePass:
         self.plasticity = bool(effects.plasticity)
         self.fracture = bool(effects.fracture)
         self.atomic = assembly == "atomic"
-        self.eps_y, self.eps_b, self.alpha = float(law.eps_y), float(law.eps_b), float(law.alpha)
-        self.eps_theta = float(law.eps_theta)
+        self.eps_y, self.eps_b, self.alpha = finite(law.eps_y), finite(law.eps_b), float(law.alpha)
+        self.eps_theta = finite(law.eps_theta)
+
+    @ti.func
+    def _bond_state(self, c):
+        """(eps_f, eps_p) of cell c's bonds, read only where an effect needs them."""
+        ef = ti.Vector.zero(self.real, self.NB)
+        ep = ti.Vector.zero(self.real, self.NB)
+        if ti.static(self.fracture):
+            ef = self.eps_f[c]
+        if ti.static(self.plasticity or self.fracture):
+            ep = self.eps_p[c]
+        return ef, ep
 
     @ti.func
     def _cell(self, c, update: ti.template()):
@@ -36,8 +47,8 @@ class ForcePass:
         for a in ti.static(range(self.NV)):
             x[a, :] = self.X[nid[a]] + self.u[nid[a]]
         fs = ti.Matrix.zero(self.real, self.NV, self.dim)
-        l0, k, ef = self.l0[c], self.k[c], self.eps_f[c]
-        ep = self.eps_p[c]
+        l0, k = self.l0[c], self.k[c]
+        ef, ep = self._bond_state(c)
         alive = self.alive[c]
         for e in ti.static(range(self.NB)):
             i, j = ti.static(self.bond_nodes[e])
@@ -80,8 +91,9 @@ class ForcePass:
                 fs[J, :] += fJ
                 fs[K, :] += fK
                 fs[I, :] -= fJ + fK
-        if ti.static(update):
+        if ti.static(update and (self.plasticity or self.fracture)):
             self.eps_p[c] = ep
+        if ti.static(update and self.fracture):
             self.alive[c] = alive
             if ti.static(self.angles and self.fracture):
                 if released != 0.0:
@@ -141,7 +153,8 @@ class ForcePass:
             x = ti.Matrix.zero(self.real, self.NV, self.dim)
             for a in ti.static(range(self.NV)):
                 x[a, :] = self.X[nid[a]] + self.u[nid[a]]
-            l0, k, ef, ep = self.l0[c], self.k[c], self.eps_f[c], self.eps_p[c]
+            l0, k = self.l0[c], self.k[c]
+            ef, ep = self._bond_state(c)
             alive = self.alive[c]
             stored = ti.f64(0.0)
             plastic = ti.f64(0.0)
