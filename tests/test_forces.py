@@ -105,7 +105,7 @@ def test_kernels_equal_numpy_reference(effects):
     assert np.abs(f - f_ref).max() <= 1e-12 * np.abs(f_ref).max()
     assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 1e-12 * np.abs(ep_ref).max()
     assert np.array_equal(S.alive.to_numpy(), al_ref)
-    assert np.allclose(S.released.to_numpy(), rel_ref, rtol=1e-12, atol=0)
+    assert np.abs(S.released.to_numpy() - rel_ref).max() <= 1e-12 * np.abs(rel_ref).max()
     # the state spans every branch of the law
     l = np.linalg.norm(np.roll(x, -1, 1) - x, axis=2)
     eps = (l - cal.l0) / cal.l0

@@ -62,7 +62,10 @@ class Simulation:
         if damping > 0 and not self.effects.damping:
             raise InputError("damping", "a damping coefficient needs the 'damping' effect")
         self.damping = damping
-        self.cal = calibrate(material, self.points, self.cells, self.effects.plasticity,
+        # calibrate on the coordinates the kernels will hold, so a cell at rest has zero strain
+        cal_points = self.points.astype(np.float32).astype(np.float64) if precision == "f32" \
+            else self.points
+        self.cal = calibrate(material, cal_points, self.cells, self.effects.plasticity,
                              self.effects.fracture, strict=strict_crack_band)
         self.critical_dt = critical_dt(self.points, self.cells, self.cal, self.effects.angles)
         if dt is None:

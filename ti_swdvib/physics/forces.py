@@ -40,12 +40,21 @@ class ForcePass:
         return ef, ep
 
     @ti.func
+    def _local_positions(self, nid):
+        """Current node positions relative to the cell's node 0 [m]: reference and
+        displacement differences are taken apart, so f32 keeps the strain resolution of
+        the displacements instead of that of absolute coordinates."""
+        x = ti.Matrix.zero(self.real, self.NV, self.dim)
+        X0, u0 = self.X[nid[0]], self.u[nid[0]]
+        for a in ti.static(range(1, self.NV)):
+            x[a, :] = (self.X[nid[a]] - X0) + (self.u[nid[a]] - u0)
+        return x
+
+    @ti.func
     def _cell(self, c, update: ti.template()):
         """Forces of cell c on its nodes (rows of a NV x dim matrix); updates its state."""
         nid = self.cell_nodes[c]
-        x = ti.Matrix.zero(self.real, self.NV, self.dim)
-        for a in ti.static(range(self.NV)):
-            x[a, :] = self.X[nid[a]] + self.u[nid[a]]
+        x = self._local_positions(nid)
         fs = ti.Matrix.zero(self.real, self.NV, self.dim)
         l0, k = self.l0[c], self.k[c]
         ef, ep = self._bond_state(c)
@@ -68,11 +77,29 @@ class ForcePass:
         if ti.static(self.angles):
             lam = self.lam[c]
             th0 = self.theta0[c]
+            dth0 = 0.0
+            dth1 = 0.0
+            orient = 0.0
+            if ti.static(self.dim == 2):
+                orient = x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0]  # 2 x signed area
             for ci in ti.static(range(self.NC)):
                 I, J, K = ti.static(self.corner_nodes[ci])
                 a = x[J, :] - x[I, :]
                 b = x[K, :] - x[I, :]
-                dth = corner_delta(a, b, th0[ci])
+                dth = 0.0
+                if ti.static(self.dim == 2 and ci == 2):
+                    # a triangle that keeps its orientation keeps its angle sum (pi), so the
+                    # third change follows from the other two: one atan2 less per cell
+                    if orient > 0.0:
+                        dth = -(dth0 + dth1)
+                    else:
+                        dth = corner_delta(a, b, th0[ci])
+                else:
+                    dth = corner_delta(a, b, th0[ci])
+                if ti.static(ci == 0):
+                    dth0 = dth
+                if ti.static(ci == 1):
+                    dth1 = dth
                 bit = ti.static(1 << (self.NB + ci))
                 on = (alive & bit) != 0
                 if ti.static(self.fracture and update):
@@ -149,10 +176,7 @@ class ForcePass:
     def cell_energies(self):
         """Per cell: stored energy, plastic and fracture dissipation [J] (f64)."""
         for c in range(self.n_cells):
-            nid = self.cell_nodes[c]
-            x = ti.Matrix.zero(self.real, self.NV, self.dim)
-            for a in ti.static(range(self.NV)):
-                x[a, :] = self.X[nid[a]] + self.u[nid[a]]
+            x = self._local_positions(self.cell_nodes[c])
             l0, k = self.l0[c], self.k[c]
             ef, ep = self._bond_state(c)
             alive = self.alive[c]
