@@ -23,6 +23,10 @@ class Path:
     def __call__(self, t: float) -> float:
         return self.value(t)
 
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """P at an array of times (paths override this with a vectorised form)."""
+        return np.array([self.value(float(x)) for x in t])
+
 
 @dataclass(frozen=True)
 class Hold(Path):
@@ -30,6 +34,9 @@ class Hold(Path):
 
     def value(self, t):
         return 0.0
+
+    def sample(self, t):
+        return np.zeros(len(t))
 
 
 @dataclass(frozen=True)
@@ -41,6 +48,9 @@ class Velocity(Path):
 
     def value(self, t):
         return self.velocity * max(t - self.t0, 0.0)
+
+    def sample(self, t):
+        return self.velocity * np.maximum(np.asarray(t, float) - self.t0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -59,6 +69,13 @@ class Ramp(Path):
     def __post_init__(self):
         if not self.duration > 0:
             raise InputError("duration", f"must be > 0 s (got {self.duration})")
+
+    def sample(self, t):
+        s = np.asarray(t, float) / self.duration
+        shape = s - np.sin(2 * np.pi * s) / (2 * np.pi) if self.smooth else s
+        inside = np.where(s <= 0, 0.0, shape)
+        after = 1.0 if self.hold else s
+        return self.amplitude * np.where(s >= 1, after, inside)
 
     def value(self, t):
         s = t / self.duration
@@ -87,6 +104,43 @@ class PiecewiseLinear(Path):
 
     def value(self, t):
         return float(np.interp(t, self.times, self.values))
+
+    def sample(self, t):
+        return np.interp(np.asarray(t, float), self.times, self.values)
+
+
+@dataclass(frozen=True)
+class SteadyRate(Path):
+    """P(t) at a constant rate ``rate`` [m/s], reached smoothly over ``rise`` [s].
+
+    The velocity rises as a half-cosine from 0 to ``rate`` over ``rise`` (no jump in
+    velocity, so no shock wave), then stays constant:
+    P = rate (t/2 - rise/(2 pi) sin(pi t / rise)) for t < rise, rate (t - rise/2) after.
+    """
+
+    rate: float
+    rise: float = 0.0
+
+    def value(self, t):
+        if t <= 0:
+            return 0.0
+        r = self.rise
+        if r > 0 and t < r:
+            return self.rate * (0.5 * t - r / (2.0 * math.pi) * math.sin(math.pi * t / r))
+        return self.rate * (t - 0.5 * r)
+
+    def sample(self, t):
+        t = np.asarray(t, float)
+        r = self.rise
+        after = self.rate * (t - 0.5 * r)
+        if r > 0:
+            ramp = self.rate * (0.5 * t - r / (2.0 * np.pi) * np.sin(np.pi * t / r))
+            after = np.where(t < r, ramp, after)
+        return np.where(t <= 0, 0.0, after)
+
+    def time_to(self, p: float) -> float:
+        """Time [s] at which P reaches p (for p beyond the rise)."""
+        return p / self.rate + 0.5 * self.rise
 
 
 def select_nodes(points: np.ndarray, nodes) -> np.ndarray:

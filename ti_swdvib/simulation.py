@@ -185,7 +185,7 @@ class Simulation:
             t_next = (self.n_steps + 1 + np.arange(todo)) * dt
             buf = np.zeros((BATCH, len(self._path_vector(0.0))))
             for g, grp in enumerate(self.groups):
-                buf[:todo, g] = [grp["path"](t) for t in t_next]
+                buf[:todo, g] = grp["path"].sample(t_next)
             integ.path_buf.from_numpy(buf)
             if self.batched:
                 integ.steps_serial(todo, dt, c)

@@ -1,0 +1,111 @@
+"""Uniaxial tension of a rock specimen with a central through pre-crack (paper Figs. 8-9).
+
+A 50 mm x 100 mm specimen with a 15 mm pre-crack (a thin slit, ``crack_width`` wide, with
+refined tips) through its centre at dip angle ``dip`` (degrees between the pre-crack and
+the loading axis y: 90 = perpendicular to the load). The bottom edge is held in y (its
+left-most node also in x), the top edge is displaced in y. The run goes past the peak
+until the stress falls below ``drop`` x peak. Columns: stress = top reaction /
+(width x thickness) [Pa], strain = top displacement / height [-].
+
+alpha and G_F are not given in the paper; the defaults (alpha 0.2, G_F 20 N/m) give a
+crack-band limit of about 9 mm, so every cell of the default mesh may crack.
+
+Parameters (name: default [unit] meaning):
+    width: 0.05 [m] specimen width
+    height: 0.1 [m] specimen height
+    crack_length: 0.015 [m] pre-crack length
+    dip: 90 [deg] angle between the pre-crack and the loading axis
+    crack_width: 5e-4 [m] width of the pre-crack slit
+    h: 2e-3 [m] far-field mesh size
+    h_tip: 7e-4 [m] mesh size at the pre-crack tips
+    refine_radius: 2.5e-3 [m] radius of the h_tip zone around each tip
+    E: 5.17e9 [Pa] Young's modulus
+    nu: 0.2 [-] Poisson ratio
+    rho: 2700 [kg/m^3] density
+    thickness: 1.0 [m] out-of-plane thickness
+    eps_y: 5.1e-4 [-] bond yield strain
+    eps_b: 8.67e-4 [-] bond strain at the peak force
+    alpha: 0.2 [-] hardening slope / elastic slope
+    G_F: 20 [J/m^2] fracture energy (None: Case I)
+    mode: quasi-static [-] quasi-static or dynamic
+    strain_rate: 0.1 [1/s] quasi-static strain rate (peak after about 100 wave transits)
+    damping: 0.25 [-] damping c as a fraction of the lowest axial frequency pi c_wave / (2 H)
+    velocity: 0.5 [m/s] top velocity in dynamic mode
+    strain_max: 2e-3 [-] stop at this strain
+    drop: 0.2 [-] stop when the stress falls below drop x peak after the peak
+    t_max: None [s] stop at this time (None: no limit)
+
+Effects: angles, plasticity, fracture (+ damping in quasi-static mode).
+"""
+import numpy as np
+
+from ti_swdvib import Material
+from ti_swdvib.loading import edge_nodes
+from ti_swdvib.scene import Real, Scene, expected_time, loading_params, steady_loading, validate
+
+PARAMS = {
+    "width": (0.05, "m", "specimen width", Real(0.0, 10.0, open_lo=True)),
+    "height": (0.1, "m", "specimen height", Real(0.0, 10.0, open_lo=True)),
+    "crack_length": (0.015, "m", "pre-crack length", Real(0.0, 10.0, open_lo=True)),
+    "dip": (90.0, "deg", "angle between pre-crack and loading axis (90: perpendicular)", Real(0.0, 180.0)),
+    "crack_width": (5e-4, "m", "pre-crack slit width", Real(0.0, 0.01, open_lo=True)),
+    "h": (2e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
+    "h_tip": (7e-4, "m", "mesh size at the pre-crack tips", Real(1e-5, 1.0)),
+    "refine_radius": (2.5e-3, "m", "radius of the h_tip zone around each tip", Real(0.0, 1.0, open_lo=True)),
+    "E": (5.17e9, "Pa", "Young's modulus", Real(0.0, None, open_lo=True)),
+    "nu": (0.2, "-", "Poisson ratio", Real(-0.99, 1 / 3)),
+    "rho": (2700.0, "kg/m^3", "density", Real(0.0, None, open_lo=True)),
+    "thickness": (1.0, "m", "out-of-plane thickness", Real(0.0, None, open_lo=True)),
+    "eps_y": (5.1e-4, "-", "bond yield strain", Real(0.0, None, open_lo=True)),
+    "eps_b": (8.67e-4, "-", "bond strain at the peak force", Real(0.0, None, open_lo=True)),
+    "alpha": (0.2, "-", "hardening slope / elastic slope", Real(0.0, 0.999)),
+    "G_F": (20.0, "J/m^2", "fracture energy (None: Case I)", Real(0.0, None, none=True)),
+    **loading_params(strain_rate=0.1, damping=0.25, velocity=0.5),
+    "strain_max": (2e-3, "-", "stop at this strain", Real(0.0, None, open_lo=True)),
+    "drop": (0.2, "-", "stop when stress < drop x peak after the peak", Real(0.0, 1.0)),
+    "t_max": (None, "s", "stop at this time", Real(0.0, None, open_lo=True, none=True)),
+}
+
+
+def build(**params) -> Scene:
+    p = validate(PARAMS, params)
+    from ti_swdvib.geometry import slit_specimen
+    W, H = p["width"], p["height"]
+    mesh = slit_specimen(W, H, p["crack_length"], p["dip"], p["h"], crack_width=p["crack_width"],
+                         h_tip=min(p["h_tip"], p["h"]), refine_radius=p["refine_radius"])
+    mat = Material(E=p["E"], nu=p["nu"], rho=p["rho"], thickness=p["thickness"], eps_y=p["eps_y"],
+                   eps_b=p["eps_b"], alpha=p["alpha"], G_F=p["G_F"])
+    path, c, extra, loading = steady_loading(p, mat, H)
+    X = mesh.points
+    bottom, top = edge_nodes(X, "bottom"), edge_nodes(X, "top")
+
+    def setup(sim):
+        sim.fix(bottom, "y")
+        sim.fix(bottom[np.argmin(X[bottom, 0])], "x")
+        return {"top": sim.prescribe(top, path, (0.0, 1.0), "y")}
+
+    def measure(sim, g):
+        strain = float(sim.displacements[top, 1].mean()) / H
+        return {"strain": strain, "stress": sim.reaction(g["top"])[1] / (W * mat.thickness),
+                "load_progress": strain / p["strain_max"]}
+
+    stop = {"strain": p["strain_max"], "drop": p["drop"]}
+    if p["t_max"]:
+        stop["time"] = p["t_max"]
+    return Scene(name="rock_tension", params=p, mesh=mesh, material=mat,
+                 effects=("angles", "plasticity", "fracture") + extra, damping=c, setup=setup,
+                 measure=measure, stop=stop, loading=loading,
+                 expected_time=expected_time(path, 0.6e-3 * H),
+                 description="rock tension with a pre-crack (Figs. 8-9)")
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    from ti_swdvib.cli import parse_sets
+    from ti_swdvib.scene import load_scene
+
+    run = load_scene(__file__, **parse_sets(sys.argv[1:]))
+    run.run()
+    print(json.dumps({k: v for k, v in run.summary().items() if k not in ("versions",)}, indent=1, default=str))

@@ -1,0 +1,105 @@
+"""The four paper scenes at coarse resolution: scalars they must reproduce."""
+import math
+
+import numpy as np
+import pytest
+
+from ti_swdvib import InputError, load_scene
+from ti_swdvib.scene import scene_module, validate
+
+SCENES = ("uniaxial_tension", "rock_tension", "three_point_bending", "precracked_plate")
+
+
+def build(name, **params):
+    return scene_module(name).build(**params)
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_scene_files_document_every_parameter(name):
+    mod = scene_module(name)
+    for pname, (default, unit, help_, spec) in mod.PARAMS.items():
+        assert f"{pname}:" in mod.__doc__, pname
+        assert unit and help_
+        spec.check(pname, default)  # the default is allowed
+
+
+def test_minimal_effects():
+    assert "fracture" not in build("precracked_plate", h=0.02, h_tip=0.005).effects
+    assert "fracture" not in build("uniaxial_tension", h=0.02, eps_b=math.inf).effects
+    dyn = build("uniaxial_tension", h=0.02, mode="dynamic")
+    assert "damping" not in dyn.effects and dyn.damping == 0
+    qs = build("rock_tension", h=0.01, h_tip=0.005)
+    assert set(qs.effects) == {"angles", "plasticity", "fracture", "damping"} and qs.damping > 0
+
+
+def test_parameter_errors_name_the_field():
+    with pytest.raises(InputError, match="did you mean 'strain_rate'"):
+        load_scene("uniaxial_tension", strain_rat=1.0)
+    with pytest.raises(InputError, match=r"^nu: must be in"):
+        load_scene("uniaxial_tension", nu=0.45)
+    with pytest.raises(InputError, match=r"^h: must be a number"):
+        load_scene("uniaxial_tension", h="fine")
+    with pytest.raises(InputError, match=r"^case: must be one of 1, 2"):
+        load_scene("three_point_bending", case=3)
+    with pytest.raises(InputError, match=r"^scene: unknown scene 'rock_tensio'; did you mean"):
+        load_scene("rock_tensio")
+    assert validate(scene_module("three_point_bending").PARAMS, {"case": 2.0})["case"] == 2
+
+
+def test_uniaxial_tension_elastic_slope_and_poisson():
+    run = load_scene("uniaxial_tension", h=6e-3, quiet=True)
+    assert "damping" in run.sim.effects.names
+    run.run(until={"strain": 6e-4}, progress=False)
+    h = run.history
+    m = (h["strain"] > 1e-4) & (h["strain"] < 6e-4)
+    E = np.polyfit(h["strain"][m], h["stress"][m], 1)[0]
+    nu = -np.polyfit(h["strain"][m], h["lateral_strain"][m], 1)[0]
+    assert abs(E / 30e9 - 1) < 0.03
+    assert abs(nu - 0.2) < 0.03
+    # continue the same run to a later target
+    run.run(until={"steps": run.sim.n_steps + 100}, progress=False)
+    assert run.history["step"][-1] == run.sim.n_steps
+    assert run.summary()["energy_balance_error"] < 0.02
+
+
+def test_uniaxial_tension_on_a_mesh_file(tmp_path):
+    from ti_swdvib.geometry import rectangle
+    path = tmp_path / "strip.vtu"
+    rectangle(0.02, 0.04, 4e-3).write(path)
+    run = load_scene("uniaxial_tension", mesh=str(path), quiet=True)
+    run.run(until={"steps": 300}, progress=False)
+    s = run.summary()
+    assert s["cells"] == run.scene.mesh.n_cells and s["steps"] >= 300
+    assert run.history["stress"][-1] > 0 and run.history["lateral_strain"][-1] < 0
+
+
+def test_rock_tension_dip90_peak_and_post_peak_drop():
+    run = load_scene("rock_tension", h=4e-3, h_tip=1e-3, refine_radius=2e-3, strain_rate=0.2,
+                     quiet=True)
+    reason = run.run(progress=False)
+    s = run.summary()
+    assert "post-peak drop" in reason, reason
+    h = run.history
+    assert 1e6 < s["peak_stress"] < 5.17e9 * 8.67e-4
+    assert h["stress"][-1] < 0.2 * s["peak_stress"] and s["broken_bonds"] > 0
+    assert s["crack_band_cells"] == 0 and s["energy_balance_error"] < 0.02
+
+
+def test_precracked_plate_residual_strain_matches_the_bonds():
+    run = load_scene("precracked_plate", h=8e-3, h_tip=2e-3, quiet=True)
+    assert "fracture" not in run.sim.effects.names
+    assert run.run(progress=False) == "load path complete"
+    s = run.summary()
+    assert s["residual_strain"] > 0
+    assert abs(s["residual_strain"] / s["residual_strain_bonds"] - 1) < 0.2
+    assert s["energy_balance_error"] < 0.02
+
+
+def test_three_point_bending_case2_coarse():
+    run = load_scene("three_point_bending", case=2, h=10e-3, h_tip=0.6e-3, drop=0.7, quiet=True)
+    reason = run.run(progress=False)
+    s = run.summary()
+    assert "post-peak drop" in reason
+    assert s["ligament_cells_over_crack_band_limit"] == 0
+    assert s["peak_load"] > 0 and s["deflection_at_peak"] > 0
+    assert set(("load", "deflection")) <= set(run.history)

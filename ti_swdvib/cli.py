@@ -1,0 +1,145 @@
+"""Command line: ``ti-swdvib run SCENE [--set k=v ...]``, ``ti-swdvib scenes``, ``--version``.
+
+Bad input (InputError, MeshError) prints one line on stderr and exits with status 2;
+a run that fails (e.g. an instability) writes its summary with status "failed" and
+exits with status 1; Ctrl-C writes status "interrupted" and exits with 130.
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+from .errors import InputError
+
+_INT = re.compile(r"^[+-]?\d+$")
+
+
+def parse_value(text: str):
+    """A --set value as data: int, float, bool, None or str (never evaluated as code)."""
+    s = text.strip()
+    low = s.lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    if low in ("none", "null"):
+        return None
+    if _INT.match(s):
+        return int(s)
+    try:
+        v = float(s)
+    except ValueError:
+        return text
+    return v
+
+
+def parse_sets(items) -> dict:
+    """["k=v", ...] -> {k: parsed v}."""
+    out = {}
+    for item in items or ():
+        if "=" not in item:
+            raise InputError("--set", f"expected key=value (got {item!r})")
+        k, v = item.split("=", 1)
+        k = k.strip()
+        if not k.isidentifier():
+            raise InputError("--set", f"bad parameter name {k!r}")
+        out[k] = parse_value(v)
+    return out
+
+
+def slug(params: dict) -> str:
+    if not params:
+        return "default"
+    parts = []
+    for k, v in params.items():
+        v = Path(v).stem if isinstance(v, str) and ("/" in v or "." in v) else v
+        parts.append(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}")
+    return re.sub(r"[^A-Za-z0-9=._+-]", "_", "_".join(parts))[:120]
+
+
+def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+    ap = argparse.ArgumentParser(prog="ti-swdvib", description="Elastoplastic SW-DVIB lattice "
+                                 "simulations of fracture in rock")
+    ap.add_argument("--version", action="version", version=f"ti-swdvib {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    r = sub.add_parser("run", help="run a scene and write its results")
+    r.add_argument("scene", help="scene name (in scenes/) or path to a scene .py file")
+    r.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene parameter (repeatable); values: int, float, true/false, none, text")
+    r.add_argument("--out", help="output folder (default outputs/<scene>-<params>)")
+    r.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
+    r.add_argument("--precision", default="f64", choices=("f32", "f64"))
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no messages but errors")
+    sub.add_parser("scenes", help="list the scenes with their parameters")
+    return ap
+
+
+def cmd_scenes(args) -> int:
+    from .scene import list_scenes, scene_module
+    for name in list_scenes():
+        mod = scene_module(name)
+        doc = (mod.__doc__ or "").strip().splitlines()
+        print(f"{name}: {doc[0] if doc else ''}")
+        for pname, (default, unit, help_, spec) in mod.PARAMS.items():
+            allowed = spec.describe() if hasattr(spec, "describe") else ""
+            print(f"    {pname} = {default!r} [{unit}]  {help_}  ({allowed})")
+        print()
+    return 0
+
+
+def cmd_run(args) -> int:
+    from .scene import load_scene, scene_module
+    params = parse_sets(args.sets)
+    mod = scene_module(args.scene)  # errors early
+    name = Path(args.scene).stem
+    out = Path(args.out) if args.out else Path("outputs") / f"{name}-{slug(params)}"
+    run = load_scene(args.scene, arch=args.arch, precision=args.precision, quiet=args.quiet,
+                     **params)
+    del mod
+    code = 0
+    try:
+        run.run(progress=not args.quiet)
+    except KeyboardInterrupt:
+        code = 130
+    except Exception as exc:  # noqa: BLE001 - the summary says why; one line here
+        print(f"run failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
+              file=sys.stderr)
+        code = 1
+    run.write(out)
+    s = run.summary()
+    if not args.quiet or code:
+        peak_key = f"peak_{run.scene.peak}"
+        peak = s.get(peak_key)
+        print(f"results in {out}")
+        print(f"status {s['status']}: {s['stop_reason']}")
+        if peak is not None:
+            unit = "Pa" if run.scene.peak == "stress" else run.units().get(run.scene.peak, "")
+            extra = ""
+            if run.scene.peak != "stress" and s.get("peak_stress") is not None:
+                extra = f" (nominal stress {s['peak_stress']:.4g} Pa)"
+            print(f"{peak_key} {peak:.4g} {unit}{extra} at strain {s['strain_at_peak']:.4g}; "
+                  f"{s['steps']} steps, {s['cells']} cells, energy balance error "
+                  f"{s['energy_balance_error']:.2g}")
+    return code
+
+
+def main(argv=None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    try:
+        if args.command == "run":
+            return cmd_run(args)
+        if args.command == "scenes":
+            return cmd_scenes(args)
+        ap.print_help()
+        return 0
+    except InputError as exc:  # MeshError is an InputError
+        print(f"error: {exc}".splitlines()[0], file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""Per-cell fields of a simulation (stress, plastic strain, damage) and their ParaView output.
+
+Cell stress (the "stress" field of the renderer and of the VTU series)
+----------------------------------------------------------------------
+The Cauchy stress of a cell is the virial of the forces its own bonds and corners exert on
+its three nodes, at the current displacements:
+
+    sigma = -1/(A t) * sym( sum_a (x_a - x_c) (x) f_a )            [Pa]
+
+x_a are the deformed node positions, x_c the cell centroid, f_a the force of the cell on
+node a (bonds *and* corner angles), A the reference cell area, t the thickness. For the
+bonds alone this is the classic bond virial sigma = 1/(A t) sum_b T_b l_b n_b n_b^T with
+the bond tension T_b = k_b l0_b g(eps_b, eps_p, alive) (zero for a broken bond). The corner
+terms carry the shear part of the lattice stiffness (mu - K2/2): without them the virial
+of a uniaxial state at nu = 0.2 would read ~12 % low. The forces come from the engine's
+own cell function (``ForcePass._cell`` without state update), so the bond law, plastic
+strains, broken bonds and failed corners enter exactly as in the time step.
+It is evaluated in a Taichi kernel, only when asked for (``cell_stress``).
+
+Components are returned as (m, 3) [sxx, syy, sxy]; ``principal`` gives the max / min
+principal stress.
+"""
+from __future__ import annotations
+
+import os
+import weakref
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from . import runtime
+
+__all__ = ["cell_stress", "principal", "plastic_strain", "FieldSeries", "StressPass", "read_pvd"]
+
+_passes: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _make_stress_pass(sim):
+    import taichi as ti
+
+    @ti.data_oriented
+    class _StressPass:
+        def __init__(self, sim):
+            self.fp = sim.forces
+            m = sim.n_cells
+            self.n_cells = m
+            self.real = sim.real
+            self.X = sim.model.X
+            self.u = sim.state.u
+            self.cell_nodes = sim.model.cell_nodes
+            self.inv_at = ti.field(sim.real, m)
+            self.inv_at.from_numpy((1.0 / (sim.cal.area * sim.material.thickness))
+                                   .astype(np.float32 if sim.precision == "f32" else np.float64))
+            self.sigma = ti.Vector.field(3, sim.real, m)
+
+        @ti.kernel
+        def run(self):
+            for c in range(self.n_cells):
+                fs = self.fp._cell(c, False)
+                nid = self.cell_nodes[c]
+                x0 = self.X[nid[0]] + self.u[nid[0]]
+                x1 = self.X[nid[1]] + self.u[nid[1]]
+                x2 = self.X[nid[2]] + self.u[nid[2]]
+                xc = (x0 + x1 + x2) / 3.0
+                sxx = 0.0
+                syy = 0.0
+                sxy = 0.0
+                for a in ti.static(range(3)):
+                    xa = x0
+                    if ti.static(a == 1):
+                        xa = x1
+                    if ti.static(a == 2):
+                        xa = x2
+                    r = xa - xc
+                    sxx -= r[0] * fs[a, 0]
+                    syy -= r[1] * fs[a, 1]
+                    sxy -= 0.5 * (r[0] * fs[a, 1] + r[1] * fs[a, 0])
+                s = self.inv_at[c]
+                self.sigma[c] = ti.Vector([sxx * s, syy * s, sxy * s])
+
+    return _StressPass(sim)
+
+
+def StressPass(sim):
+    """The (cached) Taichi stress pass of ``sim``: ``.run()`` fills ``.sigma`` (m,3)."""
+    runtime.check(sim.epoch)
+    p = _passes.get(sim)
+    if p is None:
+        p = _passes[sim] = _make_stress_pass(sim)
+    return p
+
+
+def cell_stress(sim) -> np.ndarray:
+    """Per-cell Cauchy stress (m, 3) [sxx, syy, sxy] [Pa] (see the module docstring)."""
+    p = StressPass(sim)
+    p.run()
+    return p.sigma.to_numpy().astype(np.float64)
+
+
+def principal(s: np.ndarray):
+    """(max, min) principal stresses of (m,3) [sxx, syy, sxy] components."""
+    s = np.asarray(s, float)
+    c = 0.5 * (s[:, 0] + s[:, 1])
+    r = np.hypot(0.5 * (s[:, 0] - s[:, 1]), s[:, 2])
+    return c + r, c - r
+
+
+def plastic_strain(eps_p: np.ndarray, bond_alive: np.ndarray) -> np.ndarray:
+    """Per-cell mean plastic strain of the cell's *intact* bonds (0 where none is left)."""
+    n = bond_alive.sum(axis=1)
+    tot = np.where(bond_alive, eps_p, 0.0).sum(axis=1)
+    return np.where(n > 0, tot / np.maximum(n, 1), 0.0)
+
+
+# ---------------------------------------------------------------------- ParaView output
+def _atomic(path, write_to):
+    """Call ``write_to(tmp_path)`` for a temporary file next to ``path``, then move it
+    into place (os.replace): readers never see a partial file."""
+    import tempfile
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write_to(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+class FieldSeries:
+    """A time series of the mesh fields for ParaView: ``<name>_000000.vtu`` ... and the
+    collection ``<name>.pvd`` (open the .pvd; ``Warp By Vector`` on ``displacement`` shows
+    the deformed shape).
+
+    Point data: displacement, velocity (n, 3) [m, m/s] (z = 0).
+    Cell data:  damage (fraction of broken bonds) [-], broken_bonds (count),
+                plastic_strain (mean over the intact bonds) [-], eps_p (m, 3) per bond [-],
+                stress (m, 3) [sxx, syy, sxy] [Pa], max_principal_stress, min_principal_stress
+                [Pa] (cell virial, see the module docstring; ``stress=False`` leaves them out).
+    Every .vtu and the .pvd (rewritten after each ``add``) are written atomically, so the
+    collection on disk always lists complete files only.
+    """
+
+    def __init__(self, directory, name="fields", stress=True):
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.name = str(name)
+        self.stress = bool(stress)
+        self.entries: list = []  # (time, file name)
+        self.closed = False
+
+    @property
+    def pvd_path(self) -> Path:
+        return self.dir / f"{self.name}.pvd"
+
+    def add(self, sim, time=None) -> Path:
+        """Write the current state of ``sim`` at ``time`` [s] (default sim.time)."""
+        import meshio
+        if self.closed:
+            raise RuntimeError("FieldSeries is closed")
+        runtime.check(sim.epoch)
+        time = float(sim.time if time is None else time)
+        n = sim.n_nodes
+        pts = np.zeros((n, 3))
+        pts[:, :2] = sim.points
+
+        def vec3(a):
+            out = np.zeros((n, 3))
+            out[:, :2] = a
+            return out
+
+        b = sim.bond_states()
+        alive, eps_p = b["bond_alive"], b["eps_p"]
+        broken = (~alive).sum(axis=1)
+        cell = {"damage": broken / alive.shape[1], "broken_bonds": broken.astype(np.int32),
+                "plastic_strain": plastic_strain(eps_p, alive), "eps_p": eps_p}
+        if self.stress:
+            s = cell_stress(sim)
+            s1, s2 = principal(s)
+            cell.update(stress=s, max_principal_stress=s1, min_principal_stress=s2)
+        mesh = meshio.Mesh(pts, [("triangle", np.asarray(sim.cells, np.int64))],
+                           point_data={"displacement": vec3(sim.displacements),
+                                       "velocity": vec3(sim.velocities)},
+                           cell_data={k: [np.ascontiguousarray(v)] for k, v in cell.items()})
+        fname = f"{self.name}_{len(self.entries):06d}.vtu"
+        _atomic(self.dir / fname, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+        self.entries.append((time, fname))
+        self._write_pvd()
+        return self.dir / fname
+
+    def _write_pvd(self):
+        rows = "\n".join(f'    <DataSet timestep="{t!r}" group="" part="0" file={quoteattr(f)}/>'
+                         for t, f in self.entries)
+        text = ('<?xml version="1.0"?>\n'
+                '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
+                f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
+        _atomic(self.pvd_path, lambda tmp: Path(tmp).write_text(text))
+
+    def close(self):
+        if not self.closed:
+            self._write_pvd()
+            self.closed = True
+        return self.pvd_path
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def read_pvd(path) -> list:
+    """(time, vtu path) of a .pvd collection, in order."""
+    import xml.etree.ElementTree as ET
+    path = Path(path)
+    root = ET.parse(path).getroot()
+    return [(float(d.get("timestep")), path.parent / d.get("file"))
+            for d in root.iter("DataSet")]

@@ -1,0 +1,552 @@
+"""Scenes: a specimen, a material, boundary conditions and stop conditions, ready to run.
+
+A scene file (``scenes/NAME.py``) defines ``PARAMS`` (name -> (default, unit, help, spec))
+and ``build(**params) -> Scene``. ``load_scene`` validates the parameters, builds the scene
+and returns a :class:`SceneRun`, the interactive runner::
+
+    from ti_swdvib import load_scene
+    run = load_scene("uniaxial_tension", h=4e-3)
+    run.run()                       # to the scene's stop conditions
+    run.run(until={"strain": 4e-3})  # continue (a time [s] or a dict: strain, time, steps, ...)
+    run.history["stress"], run.summary(), run.sim.energies()
+
+Loading strategy (quasi-static by explicit dynamics; see :func:`quasi_static_damping`):
+the loaded boundary moves at a constant, slow rate reached through a smooth (half-cosine)
+start, :class:`SteadyRate`; mass-proportional damping C = c M with c a fraction
+``damping`` of the specimen's lowest natural frequency omega_1 removes the start-up and
+fracture transients. At constant boundary velocity the uniform quasi-static field has zero
+acceleration, so the remaining error is the damping drag, of relative size about
+(damping/3) (pi/2) (H/c_wave) strain_rate / strain; the scenes' defaults keep the peak within
+1 % of a run four times slower (tests/test_loading_strategy.py). ``mode="dynamic"`` uses a
+prescribed boundary velocity and no artificial damping (dynamic fracture).
+"""
+from __future__ import annotations
+
+import difflib
+import importlib.util
+import math
+import sys
+import time as _time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path as _FsPath
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import InputError
+from .loading import Path, SteadyRate
+
+#: the scenes shipped with the package: ``scenes/`` in the repository, next to the package
+SCENES_DIR = _FsPath(__file__).resolve().parent.parent / "scenes"
+
+#: history columns every scene writes (SI units in UNITS)
+BASE_COLUMNS = ("step", "time", "load_progress", "strain", "stress", "kinetic", "stored",
+                "plastic", "fracture", "damping", "external", "balance_error", "broken_bonds")
+UNITS = {"step": "-", "time": "s", "load_progress": "-", "strain": "-", "stress": "Pa",
+         "kinetic": "J", "stored": "J", "plastic": "J", "fracture": "J", "damping": "J",
+         "external": "J", "balance_error": "-", "broken_bonds": "-"}
+
+__all__ = ["Scene", "SceneRun", "load_scene", "list_scenes", "scene_module", "validate",
+           "Real", "Int", "Choice", "Flag", "Text", "SteadyRate", "quasi_static_damping"]
+
+
+# ------------------------------------------------------------------ parameter specs
+class Spec:
+    """What values a parameter takes; ``check`` returns the value converted, or raises."""
+
+    none = False
+
+    def check(self, name, value):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def describe(self) -> str:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def _none(self, name, value):
+        if value is None:
+            if self.none:
+                return True
+            raise InputError(name, f"must not be None; allowed: {self.describe()}")
+        return False
+
+
+@dataclass(frozen=True)
+class Real(Spec):
+    """A real number in [lo, hi] (None = unbounded; ``open_lo`` makes lo exclusive)."""
+
+    lo: float | None = None
+    hi: float | None = None
+    open_lo: bool = False
+    none: bool = False
+
+    def check(self, name, value):
+        if self._none(name, value):
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise InputError(name, f"must be a number in {self.describe()} (got {value!r})")
+        v = float(value)
+        if not math.isfinite(v) and not (v == math.inf and self.hi == math.inf):
+            raise InputError(name, f"must be finite, in {self.describe()} (got {v})")
+        if self.lo is not None and (v < self.lo or (self.open_lo and v == self.lo)):
+            raise InputError(name, f"must be in {self.describe()} (got {v:g})")
+        if self.hi is not None and v > self.hi:
+            raise InputError(name, f"must be in {self.describe()} (got {v:g})")
+        return v
+
+    def describe(self):
+        lo = "-inf" if self.lo is None else f"{self.lo:g}"
+        hi = "inf" if self.hi is None else f"{self.hi:g}"
+        s = f"{'(' if self.open_lo or self.lo is None else '['}{lo}, {hi}{']' if self.hi is not None else ')'}"
+        return s + (" or None" if self.none else "")
+
+
+@dataclass(frozen=True)
+class Int(Spec):
+    """An integer in [lo, hi]."""
+
+    lo: int | None = None
+    hi: int | None = None
+    none: bool = False
+
+    def check(self, name, value):
+        if self._none(name, value):
+            return None
+        if isinstance(value, (float, np.floating)) and float(value).is_integer():
+            value = int(value)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise InputError(name, f"must be an integer in {self.describe()} (got {value!r})")
+        v = int(value)
+        if (self.lo is not None and v < self.lo) or (self.hi is not None and v > self.hi):
+            raise InputError(name, f"must be an integer in {self.describe()} (got {v})")
+        return v
+
+    def describe(self):
+        lo = "-inf" if self.lo is None else str(self.lo)
+        hi = "inf" if self.hi is None else str(self.hi)
+        return f"[{lo}, {hi}] (integer)" + (" or None" if self.none else "")
+
+
+class Choice(Spec):
+    """One of a few values."""
+
+    def __init__(self, *values, none=False):
+        self.values = values
+        self.none = none
+
+    def check(self, name, value):
+        if self._none(name, value):
+            return None
+        for v in self.values:
+            if value == v and type(value) is type(v) or (isinstance(v, int) and not isinstance(value, bool)
+                                                         and isinstance(value, (int, float)) and value == v):
+                return v
+        raise InputError(name, f"must be one of {self.describe()} (got {value!r})")
+
+    def describe(self):
+        return ", ".join(repr(v) if isinstance(v, str) else str(v) for v in self.values) + \
+            (", None" if self.none else "")
+
+
+@dataclass(frozen=True)
+class Flag(Spec):
+    """True or False."""
+
+    def check(self, name, value):
+        if isinstance(value, (bool, np.bool_)):
+            return bool(value)
+        raise InputError(name, f"must be true or false (got {value!r})")
+
+    def describe(self):
+        return "true, false"
+
+
+@dataclass(frozen=True)
+class Text(Spec):
+    """A string (e.g. a file path)."""
+
+    none: bool = True
+
+    def check(self, name, value):
+        if self._none(name, value):
+            return None
+        if not isinstance(value, (str, _FsPath)):
+            raise InputError(name, f"must be a string (got {value!r})")
+        return str(value)
+
+    def describe(self):
+        return "a string" + (" or None" if self.none else "")
+
+
+def validate(params_table: dict, given: dict) -> dict:
+    """The full parameter dict: defaults of ``params_table`` updated with ``given``, checked.
+
+    An unknown name is an InputError suggesting the nearest known one."""
+    out = {}
+    for name in given:
+        if name not in params_table:
+            near = difflib.get_close_matches(name, list(params_table), n=1, cutoff=0.5)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise InputError(name, f"unknown parameter{hint} (known: {', '.join(params_table)})")
+    for name, row in params_table.items():
+        default, _unit, _help, spec = row
+        value = given.get(name, default)
+        out[name] = spec.check(name, value) if isinstance(spec, Spec) else value
+    return out
+
+
+# ------------------------------------------------------------------ loading helpers
+def axial_frequency(material, length: float) -> float:
+    """Lowest axial natural frequency [rad/s] of a bar of ``length`` [m] fixed at one end and
+    loaded at the other: pi c / (2 L)."""
+    return math.pi * material.wave_speed / (2.0 * length)
+
+
+def quasi_static_damping(omega_1: float, fraction: float) -> float:
+    """Mass-proportional damping coefficient c [1/s] = fraction x omega_1 (damping ratio of
+    the lowest mode fraction/2)."""
+    return float(fraction) * float(omega_1)
+
+
+# ------------------------------------------------------------------ the scene
+@dataclass
+class Scene:
+    """Everything a run needs.
+
+    setup(sim) -> dict of group ids (fixes and prescribes the boundaries);
+    measure(sim, groups) -> dict of the scene's columns: at least ``strain``, ``stress``
+    and ``load_progress``, plus extra columns named in ``columns``;
+    stop: conditions that end ``run()`` by default, any of: ``load_progress`` (>=),
+    ``strain`` (>=), ``drop`` (peak column below drop x peak after the peak), ``time``
+    [s], ``steps``;
+    peak: the column whose maximum is the summary's peak (``stress`` or ``load``);
+    finish(run) -> dict of extra summary fields (e.g. residual_strain).
+    """
+
+    name: str
+    params: dict
+    mesh: Any
+    material: Any
+    effects: tuple
+    setup: Callable
+    measure: Callable
+    damping: float = 0.0
+    stop: dict = field(default_factory=dict)
+    peak: str = "stress"
+    columns: dict = field(default_factory=dict)  # extra history column -> unit
+    expected_time: float | None = None  # [s], sizes the history sampling
+    rows: int = 400
+    dt_safety: float = 0.9
+    finish: Callable | None = None
+    loading: dict = field(default_factory=dict)  # description of the loading, for the summary
+    description: str = ""
+
+
+def list_scenes(directory=None) -> list[str]:
+    d = _FsPath(directory) if directory else SCENES_DIR
+    return sorted(p.stem for p in d.glob("*.py") if not p.stem.startswith("_"))
+
+
+def scene_module(name_or_path):
+    """Import a scene file by name (in ``scenes/``) or by path."""
+    s = str(name_or_path)
+    p = _FsPath(s)
+    if s.endswith(".py") or p.exists():
+        if not p.is_file():
+            raise InputError("scene", f"no scene file {s}")
+        path = p.resolve()
+    else:
+        path = SCENES_DIR / f"{s}.py"
+        if not path.is_file():
+            known = list_scenes()
+            near = difflib.get_close_matches(s, known, n=1, cutoff=0.5)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise InputError("scene", f"unknown scene {s!r}{hint} (known: {', '.join(known)})")
+    modname = f"_ti_swdvib_scene_{path.stem}"
+    spec = importlib.util.spec_from_file_location(modname, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[modname] = mod
+    spec.loader.exec_module(mod)
+    if not hasattr(mod, "build") or not hasattr(mod, "PARAMS"):
+        raise InputError("scene", f"{path} defines no build() and PARAMS")
+    return mod
+
+
+def load_scene(name_or_path, *, arch="cpu", precision="f64", quiet=False, **params) -> "SceneRun":
+    """Validate ``params`` against the scene's PARAMS, build it and return a SceneRun."""
+    mod = scene_module(name_or_path)
+    validate(mod.PARAMS, params)  # errors before any meshing
+    t0 = _time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = mod.build(**params)
+    for w in caught:  # pass on what is not ours to count
+        if w.category is not UserWarning:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    run = SceneRun(scene, arch=arch, precision=precision, quiet=quiet,
+                   build_s=_time.perf_counter() - t0)
+    run.crack_band_warnings += sum(1 for w in caught if w.category is UserWarning)
+    return run
+
+
+# ------------------------------------------------------------------ the runner
+class SceneRun:
+    """A built scene with its Simulation: ``run()``, ``history``, ``summary()``.
+
+    Attributes not found here are looked up on the Simulation (``run.energies()``,
+    ``run.displacements``, ...); the Simulation itself is ``run.sim``.
+    """
+
+    def __init__(self, scene: Scene, arch="cpu", precision="f64", quiet=False, build_s=0.0):
+        from .simulation import Simulation
+
+        self.scene = scene
+        self.quiet = quiet
+        self.status = "built"
+        self.stop_reason = None
+        self.error = None
+        self.crack_band_warnings = 0
+        t0 = _time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            self.sim = Simulation(scene.mesh, scene.material, effects=scene.effects,
+                                  precision=precision, arch=arch, damping=scene.damping,
+                                  dt_safety=scene.dt_safety)
+        self.crack_band_warnings += sum(1 for w in caught if w.category is UserWarning)
+        self.warnings = [str(w.message) for w in caught if w.category is UserWarning]
+        if self.warnings and not quiet:
+            for m in self.warnings:
+                print(f"warning: {m}", file=sys.stderr)
+        self.groups = scene.setup(self.sim) or {}
+        self.columns = list(BASE_COLUMNS) + [c for c in scene.columns if c not in BASE_COLUMNS]
+        self._rows: list[dict] = []
+        self._peak = {"value": -math.inf, "row": None}
+        self.timing = {"build_s": build_s, "compile_s": 0.0, "run_s": 0.0}
+        self._compiled = False
+        self._sample_row()
+        self.timing["compile_s"] = _time.perf_counter() - t0
+        # sampling: about scene.rows history rows over the expected duration
+        if scene.expected_time:
+            est = scene.expected_time / self.sim.dt
+            self.every = int(min(2000, max(20, round(est / max(scene.rows, 1)))))
+        else:
+            self.every = 200
+
+    def __getattr__(self, name):
+        if name in ("sim", "scene"):  # not built yet
+            raise AttributeError(name)
+        return getattr(self.sim, name)
+
+    # -- history ------------------------------------------------------------------------
+    @property
+    def history(self) -> dict:
+        """The history columns (numpy arrays), one row per sample."""
+        return {c: np.array([r.get(c, np.nan) for r in self._rows], dtype=float)
+                for c in self.columns}
+
+    def _sample_row(self) -> dict:
+        sim = self.sim
+        row = {"step": sim.n_steps, "time": sim.time}
+        row.update(self.scene.measure(sim, self.groups))
+        row.update(sim.energies())
+        row["broken_bonds"] = sim.broken_bonds() if sim.effects.fracture else 0
+        self._rows.append(row)
+        v = row.get(self.scene.peak, np.nan)
+        if np.isfinite(v) and v > self._peak["value"]:
+            self._peak = {"value": float(v), "row": len(self._rows) - 1}
+        return row
+
+    # -- stop conditions ----------------------------------------------------------------
+    def _stop_conditions(self, until):
+        if until is None:
+            return dict(self.scene.stop)
+        if isinstance(until, dict):
+            allowed = ("load_progress", "strain", "drop", "time", "steps")
+            for k in until:
+                if k not in allowed:
+                    raise InputError("until", f"unknown stop condition {k!r} (allowed: {', '.join(allowed)})")
+            return dict(until)
+        try:
+            t = float(until)
+        except (TypeError, ValueError):
+            raise InputError("until", f"must be a time [s] or a dict of stop conditions (got {until!r})")
+        return {"time": t}
+
+    def _reached(self, stop, row) -> str | None:
+        if "steps" in stop and row["step"] >= stop["steps"]:
+            return f"step count {int(stop['steps'])} reached"
+        if "time" in stop and row["time"] >= stop["time"] * (1 - 1e-12):
+            return f"time {stop['time']:.6g} s reached"
+        if "load_progress" in stop and row["load_progress"] >= stop["load_progress"]:
+            return "load path complete"
+        if "strain" in stop and row["strain"] >= stop["strain"]:
+            return f"target strain {stop['strain']:.6g} reached"
+        if "drop" in stop and self._peak["row"] is not None:
+            peak = self._peak["value"]
+            v = row.get(self.scene.peak, np.nan)
+            cracked = row["broken_bonds"] > 0 or not self.sim.effects.fracture
+            if peak > 0 and self._peak["row"] < len(self._rows) - 1 and cracked \
+                    and v < stop["drop"] * peak:
+                return f"post-peak drop to {stop['drop']:g} of the peak {self.scene.peak}"
+        return None
+
+    def _steps_to_time(self, stop):
+        """Steps to take next: the sampling interval, not past a time/steps target."""
+        n = self.every
+        if "steps" in stop:
+            n = min(n, max(int(stop["steps"]) - self.sim.n_steps, 1))
+        if "time" in stop:
+            left = math.ceil((stop["time"] - self.sim.time) / self.sim.dt - 1e-9)
+            n = min(n, max(left, 1))
+        return n
+
+    # -- running ------------------------------------------------------------------------
+    def run(self, until=None, progress=True) -> str:
+        """Step until ``until`` (None: the scene's stop conditions; a time [s]; or a dict
+        of: load_progress, strain, drop, time [s], steps). Returns the stop reason.
+        May be called again to continue. Exceptions leave status "failed" (or
+        "interrupted" on Ctrl-C) with the reason in ``stop_reason`` and propagate."""
+        stop = self._stop_conditions(until)
+        if not stop:
+            raise InputError("until", "no stop condition: give a time, strain or steps")
+        bar = self._progress_bar(progress and not self.quiet, stop)
+        self.status = "running"
+        t0 = _time.perf_counter()
+        try:
+            reason = None
+            while reason is None:
+                self.sim.step(self._steps_to_time(stop))
+                row = self._sample_row()
+                reason = self._reached(stop, row)
+                if bar is not None:
+                    self._update_bar(bar, row)
+        except KeyboardInterrupt:
+            self.status, self.stop_reason = "interrupted", "interrupted by the user"
+            raise
+        except Exception as exc:
+            self.status = "failed"
+            self.stop_reason = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            self.error = exc
+            raise
+        finally:
+            self.timing["run_s"] += _time.perf_counter() - t0
+            if bar is not None:
+                bar.close()
+        self.status, self.stop_reason = "complete", reason
+        return reason
+
+    def _progress_bar(self, enabled, stop):
+        if not enabled or not sys.stderr.isatty():
+            return None
+        from tqdm import tqdm
+        return tqdm(total=100, unit="%", desc=self.scene.name, leave=True, dynamic_ncols=True,
+                    bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt}% [{elapsed}<{remaining}{postfix}]")
+
+    def _update_bar(self, bar, row):
+        p = min(max(float(row.get("load_progress", 0.0)), 0.0), 1.0) * 100
+        bar.update(max(p - bar.n, 0))
+        bar.set_postfix_str(f"stress {row['stress'] / 1e6:.3g} MPa, broken {int(row['broken_bonds'])}",
+                            refresh=False)
+
+    # -- results ------------------------------------------------------------------------
+    def peak(self) -> dict:
+        """The row of the peak of the scene's peak column."""
+        if self._peak["row"] is None:
+            return {}
+        return dict(self._rows[self._peak["row"]])
+
+    def summary(self) -> dict:
+        from . import __version__
+        import platform
+        import taichi as ti
+
+        sim, sc = self.sim, self.scene
+        h = self.history
+        pk = self.peak()
+        bal = h["balance_error"]
+        cell_steps = sim.n_cells * sim.n_steps / self.timing["run_s"] if self.timing["run_s"] > 0 else None
+        out = {
+            "scene": sc.name, "status": self.status, "stop_reason": self.stop_reason,
+            "params": sc.params, "material": sc.material.to_dict(),
+            "effects": list(sim.effects.names), "damping_c": sim.damping, "loading": sc.loading,
+            "nodes": sim.n_nodes, "cells": sim.n_cells, "dt": sim.dt, "critical_dt": sim.critical_dt,
+            "steps": sim.n_steps, "time": sim.time,
+            "peak_stress": pk.get("stress"), "strain_at_peak": pk.get("strain"),
+            "final_stress": float(h["stress"][-1]) if len(h["stress"]) else None,
+            "final_strain": float(h["strain"][-1]) if len(h["strain"]) else None,
+            "broken_bonds": int(h["broken_bonds"][-1]) if len(h["broken_bonds"]) else 0,
+            "energy_balance_error": float(np.nanmax(np.abs(bal))) if len(bal) else None,
+            "crack_band_warnings": self.crack_band_warnings,
+            "crack_band_cells": int(len(sim.cal.snapback_cells)),
+            "crack_band_limit": sc.material.max_cell_size(),
+            "largest_cell": float(np.sqrt(sim.cal.area.max())),
+            "timing": {"build_s": self.timing["build_s"], "compile_s": self.timing["compile_s"],
+                       "run_s": self.timing["run_s"], "cell_steps_per_s": cell_steps},
+            "versions": {"ti_swdvib": __version__, "taichi": ti.__version__,
+                         "numpy": np.__version__, "python": platform.python_version()},
+            "arch": sim.arch, "precision": sim.precision,
+        }
+        if sc.peak != "stress":
+            out[f"peak_{sc.peak}"] = pk.get(sc.peak)
+        if sc.finish is not None and self.status == "complete":
+            out.update(sc.finish(self))
+        return out
+
+    def write(self, out_dir) -> _FsPath:
+        """Write history.csv, history_units.json, mesh.vtu, final_state.npz, summary.json."""
+        from .output import write_run
+        return write_run(self, out_dir)
+
+    def units(self) -> dict:
+        u = dict(UNITS)
+        u.update(self.scene.columns)
+        return {c: u.get(c, "-") for c in self.columns}
+
+    def __repr__(self):
+        return (f"SceneRun({self.scene.name!r}, cells={self.sim.n_cells}, steps={self.sim.n_steps}, "
+                f"status={self.status!r})")
+
+
+# ------------------------------------------------------------------ shared by the scenes
+#: parameters of the loading, shared by the displacement-controlled scenes
+def loading_params(strain_rate: float, damping: float = 0.5, velocity: float = 1.0) -> dict:
+    """PARAMS rows for ``mode``, ``strain_rate``, ``damping``, ``velocity``."""
+    return {
+        "mode": ("quasi-static", "-", "quasi-static (slow steady rate + damping) or dynamic "
+                 "(prescribed velocity, no artificial damping)", Choice("quasi-static", "dynamic")),
+        "strain_rate": (strain_rate, "1/s", "nominal strain rate of the quasi-static loading",
+                        Real(0.0, None, open_lo=True)),
+        "damping": (damping, "-", "mass-proportional damping c as a fraction of the lowest "
+                    "natural frequency omega_1 (quasi-static mode)", Real(0.0, 10.0)),
+        "velocity": (velocity, "m/s", "boundary velocity in dynamic mode", Real(0.0, None, open_lo=True)),
+    }
+
+
+def steady_loading(p: dict, material, length: float, omega_1: float | None = None):
+    """(path, damping c [1/s], effects extra, loading description) for the boundary that
+    moves a specimen of ``length`` [m] (strain = displacement / length).
+
+    quasi-static: SteadyRate at strain_rate x length [m/s], smooth start over two periods
+    of the lowest mode (omega_1, default the axial pi c / (2 length)), damping
+    c = damping x omega_1. dynamic: Velocity(velocity) from t = 0, no damping.
+    """
+    from .loading import Velocity
+
+    w1 = omega_1 if omega_1 is not None else axial_frequency(material, length)
+    if p["mode"] == "dynamic":
+        path = Velocity(p["velocity"])
+        return path, 0.0, (), {"mode": "dynamic", "velocity": p["velocity"], "omega_1": w1}
+    rise = 2.0 * (2.0 * math.pi / w1)
+    path = SteadyRate(p["strain_rate"] * length, rise)
+    c = quasi_static_damping(w1, p["damping"])
+    extra = ("damping",) if c > 0 else ()
+    return path, c, extra, {"mode": "quasi-static", "strain_rate": p["strain_rate"],
+                            "rate": path.rate, "rise_time": rise, "omega_1": w1,
+                            "damping_fraction": p["damping"], "damping_c": c}
+
+
+def expected_time(path, displacement: float) -> float:
+    """Time [s] for ``path`` to reach ``displacement`` [m]."""
+    if isinstance(path, SteadyRate):
+        return path.time_to(displacement)
+    return displacement / path.velocity
