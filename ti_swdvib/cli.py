@@ -73,7 +73,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
     r.add_argument("--precision", default="f64", choices=("f32", "f64"))
     r.add_argument("--quiet", action="store_true", help="no progress bar, no messages but errors")
+    r.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="write a checkpoint every N steps (the last two are kept)")
     sub.add_parser("scenes", help="list the scenes with their parameters")
+    rs = sub.add_parser("resume", help="continue a run from its last checkpoint")
+    rs.add_argument("dir", help="the run folder")
+    rs.add_argument("--quiet", action="store_true")
     return ap
 
 
@@ -90,18 +95,79 @@ def cmd_scenes(args) -> int:
     return 0
 
 
+RUN_META = "run.json"
+
+
+def _check_out_folder(out: Path, meta: dict):
+    """An existing folder may only be reused by a run of the same scene and parameters."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise InputError("--out", f"{out} exists and is not a folder")
+    old = out / RUN_META
+    if old.exists():
+        import json
+        prev = json.loads(old.read_text())
+        if (prev.get("scene"), prev.get("params")) != (meta["scene"], meta["params"]):
+            raise InputError("--out", f"{out} holds a run of {prev.get('scene')} with other "
+                             "parameters; choose another folder")
+    elif any(out.iterdir()):
+        raise InputError("--out", f"{out} is not empty and holds no ti-swdvib run; choose "
+                         "another folder")
+
+
 def cmd_run(args) -> int:
+    from .output import write_json
     from .scene import load_scene, scene_module
     params = parse_sets(args.sets)
     mod = scene_module(args.scene)  # errors early
     name = Path(args.scene).stem
     out = Path(args.out) if args.out else Path("outputs") / f"{name}-{slug(params)}"
+    scene_ref = str(Path(args.scene).resolve()) if args.scene.endswith(".py") else args.scene
+    meta = {"scene": scene_ref, "params": params, "arch": args.arch,
+            "precision": args.precision, "checkpoint_every": args.checkpoint_every}
+    _check_out_folder(out, meta)
+    if args.checkpoint_every < 0:
+        raise InputError("--checkpoint-every", f"must be >= 0 (got {args.checkpoint_every})")
     run = load_scene(args.scene, arch=args.arch, precision=args.precision, quiet=args.quiet,
                      **params)
     del mod
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").unlink(missing_ok=True)
+    write_json(out / RUN_META, meta)
+    run.enable_checkpoints(out / "checkpoints", args.checkpoint_every)  # 0: only on Ctrl-C
+    return _run_and_write(run, out, args.quiet)
+
+
+def cmd_resume(args) -> int:
+    import json
+    from .scene import load_scene
+    out = Path(args.dir)
+    if not (out / RUN_META).is_file():
+        raise InputError("dir", f"{out} holds no ti-swdvib run ({RUN_META} missing)")
+    meta = json.loads((out / RUN_META).read_text())
+    ckpts = sorted((out / "checkpoints").glob("ckpt-*.npz"))
+    if not ckpts:
+        raise InputError("dir", f"{out} has no checkpoint to resume from")
+    run = load_scene(meta["scene"], arch=meta["arch"], precision=meta["precision"],
+                     quiet=args.quiet, **meta["params"])
+    run.enable_checkpoints(out / "checkpoints", int(meta.get("checkpoint_every") or 0))
+    try:
+        run.restore(ckpts[-1])
+    except Exception:  # the newest may be unreadable if the machine died writing it
+        if len(ckpts) < 2:
+            raise
+        run.restore(ckpts[-2])
+    (out / "summary.json").unlink(missing_ok=True)
+    if not args.quiet:
+        print(f"resuming {out} at step {run.sim.n_steps}", file=sys.stderr)
+    return _run_and_write(run, out, args.quiet)
+
+
+def _run_and_write(run, out, quiet) -> int:
     code = 0
     try:
-        run.run(progress=not args.quiet)
+        run.run(progress=not quiet)
     except KeyboardInterrupt:
         code = 130
     except Exception as exc:  # noqa: BLE001 - the summary says why; one line here
@@ -110,7 +176,7 @@ def cmd_run(args) -> int:
         code = 1
     run.write(out)
     s = run.summary()
-    if not args.quiet or code:
+    if not quiet or code:
         peak_key = f"peak_{run.scene.peak}"
         peak = s.get(peak_key)
         print(f"results in {out}")
@@ -134,6 +200,8 @@ def main(argv=None) -> int:
             return cmd_run(args)
         if args.command == "scenes":
             return cmd_scenes(args)
+        if args.command == "resume":
+            return cmd_resume(args)
         ap.print_help()
         return 0
     except InputError as exc:  # MeshError is an InputError

@@ -59,20 +59,20 @@ def _make_stress_pass(sim):
             for c in range(self.n_cells):
                 fs = self.fp._cell(c, False)
                 nid = self.cell_nodes[c]
-                x0 = self.X[nid[0]] + self.u[nid[0]]
-                x1 = self.X[nid[1]] + self.u[nid[1]]
-                x2 = self.X[nid[2]] + self.u[nid[2]]
-                xc = (x0 + x1 + x2) / 3.0
+                # positions relative to node 0 (f32 keeps the resolution of u)
+                X0, u0 = self.X[nid[0]], self.u[nid[0]]
+                x1 = (self.X[nid[1]] - X0) + (self.u[nid[1]] - u0)
+                x2 = (self.X[nid[2]] - X0) + (self.u[nid[2]] - u0)
+                xc = (x1 + x2) / 3.0
                 sxx = 0.0
                 syy = 0.0
                 sxy = 0.0
                 for a in ti.static(range(3)):
-                    xa = x0
+                    r = -xc
                     if ti.static(a == 1):
-                        xa = x1
+                        r = x1 - xc
                     if ti.static(a == 2):
-                        xa = x2
-                    r = xa - xc
+                        r = x2 - xc
                     sxx -= r[0] * fs[a, 0]
                     syy -= r[1] * fs[a, 1]
                     sxy -= 0.5 * (r[0] * fs[a, 1] + r[1] * fs[a, 0])

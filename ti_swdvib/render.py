@@ -198,6 +198,7 @@ class _Raster:
         fb.dense(ti.i, height * width * 3 // 4).place(self.img)
         fb.dense(ti.i, 256).place(self.lut)
         self._tree = fb.finalize()
+        self.lut_key = None  # which colour map the LUT field holds
         self.clear()  # shade() leaves the id buffer cleared for the next frame
 
     def destroy(self):
@@ -450,7 +451,7 @@ class Renderer:
         if self._decor:
             bw = max(8, int(round(W * 0.016)))
             bx = W - self.bar_band + int(round(0.12 * self.bar_band))
-            by0 = self.cap_h + m + int(round(self.tick_px * 1.8))
+            by0 = self.cap_h + m + int(round(self.tick_px * 2.4))
             by1 = H - m - int(round(self.tick_px * 0.6))
             self._bar = (bx, bx + bw, by0, max(by1, by0 + 8))
 
@@ -465,8 +466,10 @@ class Renderer:
         if key != self._lut_key:
             self._lut_np = colormap_lut(cmap)
             self._lut_key = key
-        # the raster is shared by the renderers of a simulation: upload on every frame
-        self._r.lut.from_numpy(self._lut_np)
+        # the raster is shared by the renderers of a simulation: upload when it changes
+        if self._r.lut_key != key:
+            self._r.lut.from_numpy(self._lut_np)
+            self._r.lut_key = key
         return self._lut_np
 
     # -- values and range ----------------------------------------------------------------
@@ -562,8 +565,11 @@ class Renderer:
             lab = f"{t:.2e}" if use_sci else f"{t:.{min(digits, 6)}f}"
             T.draw(img, lab, bx1 + tl + 4, row + self.tick_px * 0.36, self.tick_px)
         head = f"{title} [{unit}]"
-        T.draw(img, head, min(bx0 - 1, self.width - 4), by0 - int(self.tick_px * 0.7),
-               self.tick_px, anchor="left" if bx0 + 8 * len(head) < self.width else "right")
+        w = T.mask(head, self.tick_px)[0].shape[1]
+        x = self.width - self.bar_band + 4
+        if x + w > self.width - 4:  # wider than the band: end at the frame's edge
+            x = max(0, self.width - 4 - w)
+        T.draw(img, head, x, by0 - int(self.tick_px * 1.1), self.tick_px)
 
 
 # ---------------------------------------------------------------------- PNG convenience
@@ -581,9 +587,6 @@ def _atomic_image(path, img):
         if os.path.exists(tmp):
             os.remove(tmp)
     return path
-
-
-_png_renderers: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def sim_render(sim, path, field="damage", width=1280, height=720, caption=None, **kw):
@@ -632,7 +635,12 @@ class MovieWriter:
         self._tmp = tmp
         self.closed = False
 
-    def add(self, frame):
+    def add(self, frame, repeat=1):
+        """Append ``frame`` (H, W, 3) uint8, ``repeat`` times (e.g. to hold the last state)."""
+        for _ in range(max(1, int(repeat))):
+            self._add(frame)
+
+    def _add(self, frame):
         if self.closed:
             raise RuntimeError("MovieWriter is closed")
         frame = np.asarray(frame)
@@ -723,25 +731,37 @@ class FrameSchedule:
     pre_fraction  share of n_target spent before the peak, if the whole load path were
                   pre-peak: the coarse interval is dp = p_end / (pre_fraction * n_target)
     refine        after the peak the progress interval is dp / refine
-    drop          the post-peak phase starts at the first broken bond, or when the stress
-                  falls below (1 - drop) x the peak stress seen so far
+    drop, confirm, settle   the post-peak phase starts at the first broken bond, or once
+                  the stress has stayed below (1 - drop) x its running peak for
+                  ``confirm`` calls in a row; the running peak only counts stresses from
+                  load progress ``settle`` x p_end on (the start-up transient of a
+                  velocity-driven boundary is not a peak)
     bond_step, bond_growth   post-peak, a frame is also due when the broken-bond count
                   grew by max(bond_step, bond_growth x count at the last frame) since it
                   (crack growth is often fast in load progress: these frames show it)
+    stress_step   post-peak, a frame is also due when the stress changed by this fraction
+                  of the peak since the last frame (the load drop of a brittle failure)
     p_end         the load progress at which the run is expected to end (1: the full path)
     post_budget   after every post_budget post-peak frames both post-peak intervals double,
                   so a long fragmentation does not run away (default n_target // 2)
 
     ``due(load_progress, broken_bonds, stress, peak_stress)`` is True for the first call,
     at the switch to the post-peak phase, when an interval has passed, and for
-    ``final=True`` (unless a frame was just taken at the same state). Call it at every
-    history sample; ``n_frames`` counts the True answers. Taking a frame whenever it says
-    so gives ~pre_fraction x n_target frames up to the peak and a dense, crack-driven
-    series after it: a run to failure typically makes 150-450 frames (5-15 s at 30 fps).
+    ``final=True`` (unless a frame was just taken at the same state). ``peak_stress`` is
+    accepted but not trusted: a caller's running peak usually includes the start-up
+    transient, so the drop is measured from the schedule's own settled peak. Call it at
+    every history sample; ``n_frames`` counts the True answers. Taking a frame
+    whenever it says so gives ~pre_fraction x n_target frames up to the peak and a dense,
+    crack-driven series after it: a run to failure typically makes 150-450 frames
+    (5-15 s at 30 fps), provided it is asked often enough: a brittle failure takes a
+    tiny part of the load path, so once ``post`` is True the caller should call ``due``
+    (and step) several times more often than before, e.g. every ``1/refine`` of its usual
+    interval (``sample_factor`` says by how much).
     """
 
-    def __init__(self, n_target=240, pre_fraction=0.3, refine=6.0, drop=0.02, bond_step=2,
-                 bond_growth=0.02, p_end=1.0, post_budget=None):
+    def __init__(self, n_target=240, pre_fraction=0.5, refine=12.0, drop=0.2, confirm=3,
+                 settle=0.05, bond_step=2, bond_growth=0.02, stress_step=0.02, p_end=1.0,
+                 post_budget=None):
         if int(n_target) < 2:
             raise InputError("n_target", f"must be >= 2 (got {n_target})")
         if not (0 < pre_fraction <= 1):
@@ -754,51 +774,68 @@ class FrameSchedule:
         self.dp_coarse = float(p_end) / (pre_fraction * self.n_target)
         self.dp_fine = self.dp_coarse / float(refine)
         self.drop = float(drop)
+        self.confirm = max(1, int(confirm))
+        self.settle = float(settle) * float(p_end)
         self.bond_step = max(1, int(bond_step))
         self.bond_growth = float(bond_growth)
+        self.stress_step = float(stress_step)
         self.post_budget = int(post_budget) if post_budget else max(1, self.n_target // 2)
         self.n_frames = 0
         self.post = False
         self.post_frames = 0
         self._scale = 1.0
-        self._last = None  # (progress, broken)
+        self._last = None  # (progress, broken, stress) at the last frame
         self._peak = -math.inf
+        self._below = 0
 
     @property
     def phase(self) -> str:
         return "post-peak" if self.post else "pre-peak"
 
+    @property
+    def sample_factor(self) -> int:
+        """How many times more often than before the peak ``due`` should be asked now."""
+        return max(1, int(round(self.dp_coarse / (self.dp_fine * self._scale)))) \
+            if self.post else 1
+
+    def _dropped(self, p, stress) -> bool:
+        if stress is None or not math.isfinite(stress) or p < self.settle:
+            return False
+        self._peak = max(self._peak, float(stress))
+        if self._peak > 0 and float(stress) < (1.0 - self.drop) * self._peak:
+            self._below += 1
+        else:
+            self._below = 0
+        return self._below >= self.confirm
+
     def due(self, load_progress, broken_bonds=0, stress=None, peak_stress=None,
             final=False) -> bool:
         p = float(load_progress)
         b = int(broken_bonds)
-        if stress is not None and math.isfinite(stress):
-            self._peak = max(self._peak, float(stress))
-        peak = max(self._peak, float(peak_stress)) if peak_stress is not None \
-            and math.isfinite(peak_stress) else self._peak
+        st = float(stress) if stress is not None and math.isfinite(stress) else None
         switched = False
-        if not self.post:
-            dropped = stress is not None and math.isfinite(stress) and peak > 0 \
-                and float(stress) < (1.0 - self.drop) * peak
-            if b > 0 or dropped:
-                self.post = switched = True
+        dropped = self._dropped(p, st)
+        if not self.post and (b > 0 or dropped):
+            self.post = switched = True
         if self._last is None:
-            return self._take(p, b)
-        lp, lb = self._last
+            return self._take(p, b, st)
+        lp, lb, ls = self._last
         if final:
-            return (p, b) != (lp, lb) and self._take(p, b)
+            return (p, b) != (lp, lb) and self._take(p, b, st)
         if switched:
-            return self._take(p, b)
+            return self._take(p, b, st)
         if not self.post:
-            return p - lp >= self.dp_coarse * (1 - 1e-9) and self._take(p, b)
-        dp = self.dp_fine * self._scale
-        db = max(self.bond_step, self.bond_growth * lb) * self._scale
-        if p - lp >= dp * (1 - 1e-9) or b - lb >= db:
-            return self._take(p, b)
+            return p - lp >= self.dp_coarse * (1 - 1e-9) and self._take(p, b, st)
+        k = self._scale
+        if p - lp >= self.dp_fine * k * (1 - 1e-9) \
+                or b - lb >= max(self.bond_step, self.bond_growth * lb) * k \
+                or (st is not None and ls is not None and self._peak > 0
+                    and abs(st - ls) >= self.stress_step * k * self._peak):
+            return self._take(p, b, st)
         return False
 
-    def _take(self, p, b):
-        self._last = (p, b)
+    def _take(self, p, b, st):
+        self._last = (p, b, st)
         self.n_frames += 1
         if self.post:
             self.post_frames += 1

@@ -323,6 +323,11 @@ class SceneRun:
         self._peak = {"value": -math.inf, "row": None}
         self.timing = {"build_s": build_s, "compile_s": 0.0, "run_s": 0.0}
         self._compiled = False
+        #: callables f(run, row) called after every history sample (frames, probes, ...)
+        self.observers: list[Callable] = []
+        self.checkpoint_dir = None
+        self.checkpoint_every = 0
+        self._last_checkpoint = 0
         self._sample_row()
         self.timing["compile_s"] = _time.perf_counter() - t0
         # sampling: about scene.rows history rows over the expected duration
@@ -418,15 +423,25 @@ class SceneRun:
                 self.sim.step(self._steps_to_time(stop))
                 row = self._sample_row()
                 reason = self._reached(stop, row)
+                for obs in self.observers:
+                    obs(self, row)
                 if bar is not None:
                     self._update_bar(bar, row)
+                if self.checkpoint_every and \
+                        self.sim.n_steps - self._last_checkpoint >= self.checkpoint_every:
+                    self.checkpoint()
         except KeyboardInterrupt:
             self.status, self.stop_reason = "interrupted", "interrupted by the user"
+            if self.checkpoint_dir is not None:
+                self.checkpoint()
+                self.stop_reason += f"; checkpoint at step {self.sim.n_steps}"
             raise
         except Exception as exc:
             self.status = "failed"
             self.stop_reason = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
             self.error = exc
+            if self.checkpoint_dir is not None and self._last_checkpoint:
+                self.stop_reason += f"; last good checkpoint at step {self._last_checkpoint}"
             raise
         finally:
             self.timing["run_s"] += _time.perf_counter() - t0
@@ -434,6 +449,45 @@ class SceneRun:
                 bar.close()
         self.status, self.stop_reason = "complete", reason
         return reason
+
+    # -- checkpoints ----------------------------------------------------------------------
+    def enable_checkpoints(self, directory, every: int):
+        """Write a checkpoint into ``directory`` at the first history sample after every
+        ``every`` steps (0: only on Ctrl-C); the last two are kept."""
+        every = int(every)
+        if every < 0:
+            raise InputError("--checkpoint-every", f"must be a step count >= 0 (got {every})")
+        self.checkpoint_dir = _FsPath(directory)
+        self.checkpoint_every = every
+
+    def checkpoint(self) -> _FsPath:
+        """Write the whole state atomically (temp + rename); keep the last two."""
+        from .output import write_npz
+        d = self.checkpoint_dir
+        d.mkdir(parents=True, exist_ok=True)
+        keys = list(self._rows[0])
+        rows = np.array([[r.get(k, np.nan) for k in keys] for r in self._rows], dtype=np.float64)
+        path = write_npz(d / f"ckpt-{self.sim.n_steps:010d}.npz", **self.sim.save_state(),
+                         rows=rows, row_keys=np.array(keys), peak_row=np.int64(
+                             -1 if self._peak["row"] is None else self._peak["row"]),
+                         run_s=np.float64(self.timing["run_s"]))
+        self._last_checkpoint = self.sim.n_steps
+        for old in sorted(d.glob("ckpt-*.npz"))[:-2]:
+            old.unlink()
+        return path
+
+    def restore(self, path):
+        """Continue from a checkpoint written by a run of the same scene and parameters."""
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+        self.sim.load_state(data)
+        keys = [str(k) for k in data["row_keys"]]
+        self._rows = [dict(zip(keys, map(float, r))) for r in data["rows"]]
+        pr = int(data["peak_row"])
+        self._peak = {"value": -math.inf, "row": None} if pr < 0 else \
+            {"value": float(self._rows[pr][self.scene.peak]), "row": pr}
+        self.timing["run_s"] = float(data["run_s"])
+        self._last_checkpoint = self.sim.n_steps
 
     def _progress_bar(self, enabled, stop):
         if not enabled or not sys.stderr.isatty():
@@ -486,6 +540,17 @@ class SceneRun:
                          "numpy": np.__version__, "python": platform.python_version()},
             "arch": sim.arch, "precision": sim.precision,
         }
+        notes = []
+        if out["energy_balance_error"] is not None and out["energy_balance_error"] > 0.02:
+            notes.append(f"energy balance error {out['energy_balance_error']:.3g} exceeds 2 %: "
+                         "the step or the loading rate is too coarse to trust the energies")
+        if out["crack_band_cells"]:
+            notes.append(f"{out['crack_band_cells']} cells exceed the crack-band limit and fail "
+                         "at the peak (eps_f = eps_b)")
+        out["warnings"] = notes
+        # stiffness only falls as bonds yield and break, so the critical step of the
+        # undamaged lattice bounds the step for the whole run
+        out["dt_note"] = "critical_dt is for the undamaged lattice; damage never raises it"
         if sc.peak != "stress":
             out[f"peak_{sc.peak}"] = pk.get(sc.peak)
         if sc.finish is not None and self.status == "complete":

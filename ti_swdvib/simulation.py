@@ -233,6 +233,25 @@ class Simulation:
                 f"node {bad} at {self.points[bad].tolist()}; dt = {self.dt:.4g} s, critical "
                 f"dt = {self.critical_dt:.4g} s")
 
+    # -- checkpoints ---------------------------------------------------------------------
+    def save_state(self) -> dict:
+        """Everything that evolves, as numpy arrays (bitwise), for a checkpoint."""
+        runtime.check(self.epoch)
+        out = {f"state_{k}": v for k, v in self.state.to_numpy().items()}
+        out.update(n_steps=np.int64(self.n_steps), initial_energy=np.float64(self._initial_energy),
+                   points_hash=np.frombuffer(_hash(self.points, self.cells), np.uint8))
+        return out
+
+    def load_state(self, arrays: dict):
+        """Restore what save_state() gave, on a Simulation built the same way."""
+        runtime.check(self.epoch)
+        if bytes(np.asarray(arrays["points_hash"], np.uint8)) != _hash(self.points, self.cells):
+            raise InputError("checkpoint", "was written for another mesh")
+        self.state.from_numpy({k[6:]: arrays[k] for k in arrays if k.startswith("state_")})
+        self.n_steps = int(arrays["n_steps"])
+        self.time = self.n_steps * self.dt
+        self._initial_energy = float(arrays["initial_energy"])
+
     # -- state access --------------------------------------------------------------------
     @property
     def displacements(self) -> np.ndarray:
@@ -357,6 +376,13 @@ class Simulation:
     def damage(self) -> np.ndarray:
         """Per-cell damage (m,): the fraction of the cell's bonds that are broken."""
         return (~self.bond_states()["bond_alive"]).mean(axis=1)
+
+
+def _hash(points, cells) -> bytes:
+    import hashlib
+    h = hashlib.sha256(np.ascontiguousarray(points, np.float64).tobytes())
+    h.update(np.ascontiguousarray(cells, np.int64).tobytes())
+    return h.digest()
 
 
 def _incidence(cells, n):
