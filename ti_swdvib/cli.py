@@ -75,6 +75,16 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar, no messages but errors")
     r.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="write a checkpoint every N steps (the last two are kept)")
+    r.add_argument("--movie", action="store_true", help="write movie.mp4 of the run")
+    r.add_argument("--frames", action="store_true", help="keep the movie's PNG frames")
+    r.add_argument("--gif", action="store_true", help="also write movie.gif")
+    r.add_argument("--field", default="damage",
+                   choices=("damage", "plastic", "stress", "displacement"),
+                   help="what colours the cells of the movie and final.png")
+    r.add_argument("--magnify", type=float, default=None,
+                   help="displacement magnification of the pictures (default 10)")
+    r.add_argument("--fields", action="store_true",
+                   help="write a ParaView time series (fields/fields.pvd)")
     sub.add_parser("scenes", help="list the scenes with their parameters")
     rs = sub.add_parser("resume", help="continue a run from its last checkpoint")
     rs.add_argument("dir", help="the run folder")
@@ -136,7 +146,22 @@ def cmd_run(args) -> int:
     (out / "summary.json").unlink(missing_ok=True)
     write_json(out / RUN_META, meta)
     run.enable_checkpoints(out / "checkpoints", args.checkpoint_every)  # 0: only on Ctrl-C
+    _add_recorders(run, out, args)
     return _run_and_write(run, out, args.quiet)
+
+
+def _add_recorders(run, out, args):
+    from .scene import DEFAULT_MAGNIFY, FieldRecorder, MovieRecorder
+    if args.magnify is not None and not args.magnify >= 0:
+        raise InputError("--magnify", f"must be >= 0 (got {args.magnify})")
+    if (args.frames or args.gif) and not args.movie:
+        raise InputError("--frames", "--frames and --gif need --movie")
+    if args.movie:
+        run.recorders.append(MovieRecorder(
+            run, out, field=args.field, frames=args.frames, gif=args.gif,
+            magnify=DEFAULT_MAGNIFY if args.magnify is None else args.magnify))
+    if args.fields:
+        run.recorders.append(FieldRecorder(run, out))
 
 
 def cmd_resume(args) -> int:
@@ -189,6 +214,10 @@ def _run_and_write(run, out, quiet) -> int:
             print(f"{peak_key} {peak:.4g} {unit}{extra} at strain {s['strain_at_peak']:.4g}; "
                   f"{s['steps']} steps, {s['cells']} cells, energy balance error "
                   f"{s['energy_balance_error']:.2g}")
+        t = s.get("timing", {})
+        if t.get("movie_frames"):
+            print(f"movie {out / 'movie.mp4'}: {t['movie_frames']} frames, rendering "
+                  f"{t['render_s']:.1f} s of {t['run_s']:.1f} s")
     return code
 
 

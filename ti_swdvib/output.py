@@ -34,11 +34,18 @@ def atomic_write(path, write, mode="w"):
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; results are for sharing
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def jsonable(x):
@@ -93,7 +100,7 @@ def read_csv(path) -> dict:
     return {c: data[:, i] for i, c in enumerate(cols)}
 
 
-def write_run(run, out_dir) -> Path:
+def write_run(run, out_dir, extra=()) -> Path:
     """Write every file of a SceneRun into ``out_dir``; summary.json last.
 
     Whatever fails while writing the data files, summary.json is still written (with
@@ -115,6 +122,8 @@ def write_run(run, out_dir) -> Path:
         write_npz(out / "final_state.npz", displacements=sim.displacements,
                   velocities=sim.velocities, eps_p=b["eps_p"], bond_alive=b["bond_alive"],
                   corner_alive=b["corner_alive"], damage=(~b["bond_alive"]).mean(axis=1))
+        for write in extra:  # pictures and the like, before the summary
+            write(out)
     except Exception as exc:  # noqa: BLE001 - recorded in the summary, then re-raised
         problem = exc
     try:

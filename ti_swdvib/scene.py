@@ -325,6 +325,8 @@ class SceneRun:
         self._compiled = False
         #: callables f(run, row) called after every history sample (frames, probes, ...)
         self.observers: list[Callable] = []
+        #: like observers, but also called between samples when they ask for ``substeps``
+        self.recorders: list = []
         self.checkpoint_dir = None
         self.checkpoint_every = 0
         self._last_checkpoint = 0
@@ -420,8 +422,17 @@ class SceneRun:
         try:
             reason = None
             while reason is None:
-                self.sim.step(self._steps_to_time(stop))
+                n = self._steps_to_time(stop)
+                # recorders (movie frames) may look between history samples, not add rows
+                div = max([int(getattr(r, "substeps", 1)) for r in self.recorders] + [1])
+                for part in _split(n, div):
+                    self.sim.step(part)
+                    if div > 1 and part != n:
+                        for r in self.recorders:
+                            r(self, None)
                 row = self._sample_row()
+                for r in self.recorders:
+                    r(self, row)
                 reason = self._reached(stop, row)
                 for obs in self.observers:
                     obs(self, row)
@@ -535,7 +546,9 @@ class SceneRun:
             "crack_band_limit": sc.material.max_cell_size(),
             "largest_cell": float(np.sqrt(sim.cal.area.max())),
             "timing": {"build_s": self.timing["build_s"], "compile_s": self.timing["compile_s"],
-                       "run_s": self.timing["run_s"], "cell_steps_per_s": cell_steps},
+                       "run_s": self.timing["run_s"], "cell_steps_per_s": cell_steps,
+                       **{k: self.timing[k] for k in ("render_s", "movie_frames")
+                          if k in self.timing}},
             "versions": {"ti_swdvib": __version__, "taichi": ti.__version__,
                          "numpy": np.__version__, "python": platform.python_version()},
             "arch": sim.arch, "precision": sim.precision,
@@ -557,10 +570,38 @@ class SceneRun:
             out.update(sc.finish(self))
         return out
 
-    def write(self, out_dir) -> _FsPath:
-        """Write history.csv, history_units.json, mesh.vtu, final_state.npz, summary.json."""
+    def write(self, out_dir, pictures=True) -> _FsPath:
+        """Write history.csv, history_units.json, mesh.vtu, final_state.npz, the pictures
+        (stress_strain.png, final.png) and summary.json (last)."""
         from .output import write_run
-        return write_run(self, out_dir)
+        for r in self.recorders:
+            r.close(self)
+        extra = [self._write_pictures] if pictures else []
+        return write_run(self, out_dir, extra=extra)
+
+    def _write_pictures(self, out):
+        from .plots import stress_strain
+        stress_strain(self.history, out / "stress_strain.png",
+                      title=f"{self.scene.name} {self.scene.description}".strip())
+        self.render(out / "final.png")
+
+    def caption(self, row=None) -> str:
+        from .render import caption_for
+        row = row if row is not None else (self._rows[-1] if self._rows else {})
+        return caption_for(scene=self.scene.name, time=self.sim.time, strain=row.get("strain"),
+                           stress=row.get("stress"))
+
+    def render(self, path, field="damage", **kw):
+        """A PNG of the current state, coloured by ``field`` (damage, plastic, stress,
+        displacement); any time during or after a run."""
+        from .render import sim_render
+        kw.setdefault("magnify", DEFAULT_MAGNIFY)
+        return sim_render(self.sim, str(path), field=field, caption=self.caption(), **kw)
+
+    def plot_history(self, path="history.png"):
+        """Response, energies and damage vs time as a PNG."""
+        from .plots import plot_history
+        return plot_history(self.history, path, title=self.scene.name)
 
     def units(self) -> dict:
         u = dict(UNITS)
@@ -570,6 +611,93 @@ class SceneRun:
     def __repr__(self):
         return (f"SceneRun({self.scene.name!r}, cells={self.sim.n_cells}, steps={self.sim.n_steps}, "
                 f"status={self.status!r})")
+
+
+def _split(n: int, parts: int):
+    """n steps in ``parts`` nearly equal chunks (none empty)."""
+    parts = max(1, min(parts, n))
+    q, r = divmod(n, parts)
+    return [q + (1 if i < r else 0) for i in range(parts)]
+
+
+#: displacement magnification of pictures and movies (cracks open visibly)
+DEFAULT_MAGNIFY = 10.0
+
+
+class MovieRecorder:
+    """Frames of a run into ``movie.mp4`` (H.264), taken by a FrameSchedule: coarse before
+    the peak, fine once bonds break or the stress drops, so the crack's run is visible.
+
+    Between history samples it asks the runner for ``substeps`` looks once the post-peak
+    phase starts; rendering happens only when a frame is due.
+    """
+
+    def __init__(self, run, out_dir, field="damage", magnify=DEFAULT_MAGNIFY, fps=24,
+                 frames=False, gif=False, width=1280, height=720, n_target=160):
+        from .render import FrameSchedule, MovieWriter, Renderer
+        out = _FsPath(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        self.renderer = Renderer(run.sim, width, height, field=field, magnify=magnify)
+        self.writer = MovieWriter(str(out / "movie.mp4"), fps=fps, gif=gif,
+                                  keep_frames_dir=str(out / "frames") if frames else None)
+        self.schedule = FrameSchedule(n_target=n_target)
+        self.frames = 0
+        self.render_s = 0.0
+        self.closed = False
+        self(run, run._rows[-1] if run._rows else None)
+
+    @property
+    def substeps(self):
+        return int(self.schedule.sample_factor) if self.schedule.post else 1
+
+    def __call__(self, run, row, final=False):
+        if row is None:
+            row = dict(run.scene.measure(run.sim, run.groups))
+            row["broken_bonds"] = run.sim.broken_bonds() if run.sim.effects.fracture else 0
+        if self.schedule.due(row.get("load_progress", 0.0), row.get("broken_bonds", 0),
+                             row.get("stress"), final=final) or final:
+            t = _time.perf_counter()
+            self.writer.add(self.renderer.frame(caption=run.caption(row)), repeat=24 if final else 1)
+            self.render_s += _time.perf_counter() - t
+            self.frames += 1
+
+    def close(self, run):
+        if self.closed:
+            return
+        self.closed = True
+        if run._rows:
+            self(run, run._rows[-1], final=True)
+        self.writer.close()
+        run.timing["render_s"] = run.timing.get("render_s", 0.0) + self.render_s
+        run.timing["movie_frames"] = self.frames
+
+
+class FieldRecorder:
+    """A ParaView time series (fields.pvd + VTU files) of about ``count`` states."""
+
+    substeps = 1
+
+    def __init__(self, run, out_dir, count=50):
+        from .fields import FieldSeries
+        self.series = FieldSeries(str(_FsPath(out_dir) / "fields"))
+        est = (run.scene.expected_time or 0) / run.sim.dt / max(run.every, 1)
+        self.every = max(1, int(round(est / max(count, 1)))) if est else 8
+        self.n = 0
+        self.closed = False
+        self.series.add(run.sim, time=run.sim.time)
+
+    def __call__(self, run, row):
+        if row is None:
+            return
+        self.n += 1
+        if self.n % self.every == 0:
+            self.series.add(run.sim, time=run.sim.time)
+
+    def close(self, run):
+        if not self.closed:
+            self.closed = True
+            self.series.add(run.sim, time=run.sim.time)
+            self.series.close()
 
 
 # ------------------------------------------------------------------ shared by the scenes
