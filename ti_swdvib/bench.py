@@ -5,7 +5,6 @@ sets x precision x mesh size, against the numpy reference stepping the same mesh
 same process, and against the machine's streaming bandwidth measured by a Taichi triad.
 Writes speed.csv and speed.png; benchmarks are commands, not timed tests.
 """
-from __future__ import annotations
 
 import csv
 import json
@@ -202,7 +201,8 @@ def _atomic_text(path, text):
 def _write_csv(path, rows):
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        names = list(dict.fromkeys(k for r in rows for k in r))  # union, in order
+        w = csv.DictWriter(f, fieldnames=names, restval="")
         w.writeheader()
         for r in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
@@ -239,3 +239,280 @@ def _plot_speed(path, rows):
     fig.savefig(tmp)
     plt.close(fig)
     os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------- accuracy vs cost
+#: mesh levels of rock_tension: (h, h_tip) [m]
+H_LEVELS = ((4e-3, 1.5e-3), (3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4))
+RATES = (0.4, 0.1, 0.025)          # quasi-static strain rates [1/s]
+DT_SAFETY = (0.9, 0.5)
+#: the --quick grid: coarse meshes and fast loading, to check the machinery in a minute
+QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3))
+QUICK_RATES = (0.8, 0.4)
+
+
+def accuracy_cases(quick: bool = False) -> list[dict]:
+    """The grid: one knob at a time around the default setting, for each main case, plus
+    the most accurate run (finest mesh, slowest loading, smallest step, f64) as reference.
+    """
+    levels = QUICK_LEVELS if quick else H_LEVELS
+    rates = QUICK_RATES if quick else RATES
+    dts = DT_SAFETY
+    dips = (90.0,) if quick else (45.0, 90.0)
+    base = dict(level=len(levels) - 2, strain_rate=rates[-2], dt_safety=0.9,
+                precision="f64", effects="full")
+    cases = []
+    for dip in dips:
+        ref = dict(base, level=len(levels) - 1, strain_rate=rates[-1], dt_safety=dts[-1],
+                   reference=True)
+        grid = [ref, dict(base)]
+        grid += [dict(base, level=i) for i in range(len(levels)) if i != base["level"]]
+        grid += [dict(base, strain_rate=r) for r in rates if r != base["strain_rate"]]
+        grid += [dict(base, dt_safety=d) for d in dts if d != base["dt_safety"]]
+        grid += [dict(base, precision="f32")]
+        grid += [dict(base, effects="no-damping")]
+        seen = set()
+        for g in grid:
+            key = tuple(sorted((k, v) for k, v in g.items() if k != "reference"))
+            if key in seen:
+                continue
+            seen.add(key)
+            h, h_tip = levels[g["level"]]
+            cases.append(dict(g, dip=dip, h=h, h_tip=h_tip, reference=g.get("reference", False)))
+    return cases
+
+
+def _run_case(scene, params, precision="f64", dt_safety=None):
+    import warnings
+
+    from .scene import load_scene
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t0 = time.perf_counter()
+        run = load_scene(scene, precision=precision, quiet=True, dt_safety=dt_safety, **params)
+        run.run(progress=False)
+        wall = time.perf_counter() - t0
+    return run, run.summary(), wall
+
+
+def _initiation_angles(run):
+    try:
+        from .probes import initiation_angles_of_run
+    except ImportError:
+        return (float("nan"), float("nan"))
+    return initiation_angles_of_run(run)
+
+
+def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]:
+    """Run the accuracy-vs-cost grid; writes accuracy_cost.csv, accuracy_cost.png, REPORT.md."""
+    os.makedirs(out, exist_ok=True)
+    rows = []
+    cases = accuracy_cases(quick)
+    for i, c in enumerate(cases):
+        params = dict(dip=c["dip"], h=c["h"], h_tip=c["h_tip"], strain_rate=c["strain_rate"])
+        if c["effects"] == "no-damping":
+            params["damping"] = 0.0
+        run, s, wall = _run_case("rock_tension", params, c["precision"], c["dt_safety"])
+        a = _initiation_angles(run)
+        row = dict(case="rock_tension", dip=c["dip"], h=c["h"], h_tip=c["h_tip"],
+                   strain_rate=c["strain_rate"], dt_safety=c["dt_safety"],
+                   precision=c["precision"], effects=c["effects"], reference=c["reference"],
+                   peak_stress=s["peak_stress"], strain_at_peak=s["strain_at_peak"],
+                   angle_tip1=a[0], angle_tip2=a[1],
+                   energy_balance_error=s["energy_balance_error"], cells=s["cells"],
+                   steps=s["steps"], wall_s=wall, run_s=s["timing"]["run_s"],
+                   cell_steps_per_s=s["timing"]["cell_steps_per_s"])
+        rows.append(row)
+        if progress:
+            print(f"[{i + 1}/{len(cases)}] dip {c['dip']:.0f} h {c['h'] * 1e3:.1f} mm rate "
+                  f"{c['strain_rate']} dt {c['dt_safety']} {c['precision']} {c['effects']}: "
+                  f"peak {s['peak_stress'] / 1e6:.4f} MPa, {wall:.1f} s", flush=True)
+        del run
+    _errors_against_reference(rows)
+    rows += _patch_rows(quick, progress)
+    rows += _fracture_energy_rows(quick, progress)
+    _write_csv(os.path.join(out, "accuracy_cost.csv"), rows)
+    _plot_accuracy(os.path.join(out, "accuracy_cost.png"), rows)
+    _atomic_text(os.path.join(out, "REPORT.md"), _report(rows, quick))
+    return rows
+
+
+def _errors_against_reference(rows):
+    for dip in sorted({r["dip"] for r in rows}):
+        group = [r for r in rows if r["dip"] == dip and r["case"] == "rock_tension"]
+        ref = next(r for r in group if r["reference"])
+        for r in group:
+            r["err_peak_stress"] = abs(r["peak_stress"] / ref["peak_stress"] - 1)
+            r["err_strain_at_peak"] = abs(r["strain_at_peak"] / ref["strain_at_peak"] - 1)
+            da = [abs(r[k] - ref[k]) for k in ("angle_tip1", "angle_tip2")
+                  if np.isfinite(r[k]) and np.isfinite(ref[k])]
+            r["err_angle_deg"] = max(da) if da else float("nan")
+
+
+def _patch_rows(quick, progress):
+    """Patch-test E and nu of the uniaxial_tension scene at each mesh level (theory: input)."""
+    rows = []
+    levels = QUICK_LEVELS if quick else H_LEVELS
+    for h, _ in levels:
+        run, s, wall = _run_case("uniaxial_tension", dict(h=h, eps_y=1.0, eps_b=2.0, G_F=None,
+                                                          strain_max=2e-4))
+        hist = run.history
+        sel = hist["strain"] > 0.3 * hist["strain"].max()
+        E = np.polyfit(hist["strain"][sel], hist["stress"][sel], 1)[0]
+        nu = -np.polyfit(hist["strain"][sel], hist["lateral_strain"][sel], 1)[0]
+        mat = run.sim.material
+        rows.append(dict(case="patch_test", h=h, precision="f64", effects="angles",
+                         E_eff=E, nu_eff=nu, err_E=abs(E / mat.E_plane - 1),
+                         err_nu=abs(nu - mat.nu_plane), energy_balance_error=s["energy_balance_error"],
+                         cells=s["cells"], steps=s["steps"], wall_s=wall, run_s=s["timing"]["run_s"],
+                         cell_steps_per_s=s["timing"]["cell_steps_per_s"]))
+        if progress:
+            print(f"patch test h {h * 1e3:.1f} mm: E err {rows[-1]['err_E']:.4f}, nu "
+                  f"{nu:.4f}, {wall:.1f} s", flush=True)
+    return rows
+
+
+def _fracture_energy_rows(quick, progress):
+    """Dissipated fracture energy of three-point bending (Case II) against G_F x ligament."""
+    rows = []
+    tips = (1.5e-3,) if quick else (8e-4, 6e-4, 4.5e-4)
+    for h_tip in tips:
+        extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
+        run, s, wall = _run_case("three_point_bending", dict(case=2, h_tip=h_tip, **extra))
+        p = run.scene.params
+        e = run.sim.energies()
+        lig = p.get("height", 0.05) - p.get("notch_depth", 0.01)
+        GF = run.sim.material.G_F
+        ratio = e["fracture"] / (GF * lig * run.sim.material.thickness)
+        rows.append(dict(case="fracture_energy", h_tip=h_tip, precision="f64", effects="full",
+                         fracture_over_GF_ligament=ratio, err_fracture_energy=abs(ratio - 1),
+                         peak_load=s.get("peak_load"), energy_balance_error=s["energy_balance_error"],
+                         cells=s["cells"], steps=s["steps"], wall_s=wall, run_s=s["timing"]["run_s"],
+                         cell_steps_per_s=s["timing"]["cell_steps_per_s"]))
+        if progress:
+            print(f"bending case 2 h_tip {h_tip * 1e3:.2f} mm: fracture energy / (G_F lig) "
+                  f"{ratio:.3f}, {wall:.1f} s", flush=True)
+    return rows
+
+
+def _pareto(points):
+    """Indices of the Pareto front of (cost, error) pairs (both minimised)."""
+    order = sorted(range(len(points)), key=lambda i: (points[i][0], points[i][1]))
+    front, best = [], float("inf")
+    for i in order:
+        if points[i][1] < best:
+            front.append(i)
+            best = points[i][1]
+    return front
+
+
+ERROR_MEASURES = (("err_peak_stress", "peak stress"), ("err_strain_at_peak", "strain at peak"),
+                  ("err_angle_deg", "initiation angle [deg]"),
+                  ("energy_balance_error", "energy balance"), ("err_E", "patch test E"),
+                  ("err_nu", "patch test nu"), ("err_fracture_energy", "fracture energy vs G_F"))
+
+
+def _plot_accuracy(path, rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    measures = [(k, t) for k, t in ERROR_MEASURES
+                if any(np.isfinite(r.get(k, np.nan)) and r.get(k, 0) > 0 for r in rows)]
+    n = len(measures)
+    cols = min(n, 4)
+    fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(4 * cols, 3.4 * ((n + cols - 1) // cols)),
+                             dpi=110, squeeze=False)
+    for ax, (key, title) in zip(axes.ravel(), measures):
+        pts = [(r["wall_s"], r[key], r) for r in rows
+               if np.isfinite(r.get(key, np.nan)) and r.get(key, 0) > 0 and not r.get("reference")]
+        if not pts:
+            ax.set_visible(False)
+            continue
+        for dip, mk in ((45.0, "o"), (90.0, "s"), (None, "^")):
+            sel = [(w, e) for w, e, r in pts if r.get("dip") == dip]
+            if sel:
+                ax.plot(*zip(*sel), mk, ls="none", alpha=0.7,
+                        label=f"dip {dip:.0f}" if dip is not None else pts[0][2].get("case", ""))
+        front = _pareto([(w, e) for w, e, _ in pts])
+        fp = sorted((pts[i][0], pts[i][1]) for i in front)
+        ax.plot(*zip(*fp), "k-", lw=1, label="Pareto front")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("wall time [s]")
+        ax.set_title(title, fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=6)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    fig.suptitle("accuracy vs cost", fontsize=10)
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def recommend(rows, dip=90.0):
+    """The cheapest rock_tension settings whose peak-stress error is below 5 % (quick
+    look), 1 % (paper-quality) and 0.2 % (converged), by wall time."""
+    group = [r for r in rows if r.get("case") == "rock_tension" and r.get("dip") == dip
+             and not r.get("reference")]
+    out = {}
+    for label, tol in (("quick look", 0.05), ("paper-quality", 0.01), ("converged", 0.002)):
+        ok = [r for r in group if r["err_peak_stress"] <= tol and r["energy_balance_error"] < 0.02]
+        out[label] = min(ok, key=lambda r: r["wall_s"]) if ok else None
+    return out
+
+
+def _fmt(v, spec=".3g"):
+    if isinstance(v, float):
+        return "nan" if not np.isfinite(v) else format(v, spec)
+    return str(v)
+
+
+def _report(rows, quick):
+    lines = ["# Accuracy vs cost", "",
+             f"Machine: {platform.platform()}, {os.cpu_count()} CPUs"
+             f"{' (quick grid)' if quick else ''}. Errors of rock_tension are relative to the "
+             "most accurate run of the grid (finest mesh, slowest loading, smallest step, "
+             "f64; marked ref); the patch test is against the input E and nu, the fracture "
+             "energy against G_F x ligament.", "",
+             "![accuracy vs cost](accuracy_cost.png)", "",
+             "| dip | h / h_tip [mm] | strain rate [1/s] | dt safety | precision | effects | "
+             "peak [MPa] | err peak | err strain | err angle [deg] | balance | cells | steps | "
+             "wall [s] |", "|" + "---|" * 14]
+    for r in rows:
+        if r.get("case") != "rock_tension":
+            continue
+        lines.append(
+            f"| {r['dip']:.0f} | {r['h'] * 1e3:.1f} / {r['h_tip'] * 1e3:.2f} | {r['strain_rate']} "
+            f"| {r['dt_safety']} | {r['precision']} | {r['effects']}{' (ref)' if r['reference'] else ''} "
+            f"| {r['peak_stress'] / 1e6:.4f} | {_fmt(r['err_peak_stress'])} | "
+            f"{_fmt(r['err_strain_at_peak'])} | {_fmt(r['err_angle_deg'], '.2f')} | "
+            f"{_fmt(r['energy_balance_error'], '.2g')} | {r['cells']} | {r['steps']} | "
+            f"{r['wall_s']:.1f} |")
+    lines += ["", "| patch test h [mm] | E error | nu | nu error | cells | wall [s] |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("case") == "patch_test":
+            lines.append(f"| {r['h'] * 1e3:.1f} | {r['err_E']:.4f} | {r['nu_eff']:.4f} | "
+                         f"{r['err_nu']:.4f} | {r['cells']} | {r['wall_s']:.1f} |")
+    lines += ["", "| bending Case II h_tip [mm] | fracture energy / (G_F x ligament) | peak load [kN] "
+              "| cells | wall [s] |", "|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("case") == "fracture_energy":
+            lines.append(f"| {r['h_tip'] * 1e3:.2f} | {r['fracture_over_GF_ligament']:.3f} | "
+                         f"{_fmt((r['peak_load'] or float('nan')) / 1e3, '.1f')} | {r['cells']} | {r['wall_s']:.1f} |")
+    lines += ["", "## Recommended settings (rock_tension, by peak-stress error)", ""]
+    for dip in sorted({r["dip"] for r in rows if r.get("case") == "rock_tension"}):
+        for label, r in recommend(rows, dip).items():
+            if r is None:
+                lines.append(f"- dip {dip:.0f}, {label}: no setting of this grid reaches it")
+            else:
+                lines.append(f"- dip {dip:.0f}, **{label}**: h {r['h'] * 1e3:.1f} mm, h_tip "
+                             f"{r['h_tip'] * 1e3:.2f} mm, strain_rate {r['strain_rate']}, "
+                             f"dt_safety {r['dt_safety']}, {r['precision']} "
+                             f"(peak error {r['err_peak_stress']:.2%}, {r['wall_s']:.1f} s)")
+    return "\n".join(lines) + "\n"

@@ -86,6 +86,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--fields", action="store_true",
                    help="write a ParaView time series (fields/fields.pvd)")
     sub.add_parser("scenes", help="list the scenes with their parameters")
+    b = sub.add_parser("bench", help="speed, and accuracy vs cost, reports")
+    b.add_argument("what", choices=("speed", "accuracy"))
+    b.add_argument("--quick", action="store_true", help="a small grid (minutes)")
+    b.add_argument("--out", default=None, help="output folder (default outputs/bench-WHAT)")
+    b.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
     rs = sub.add_parser("resume", help="continue a run from its last checkpoint")
     rs.add_argument("dir", help="the run folder")
     rs.add_argument("--quiet", action="store_true")
@@ -231,6 +236,15 @@ def main(argv=None) -> int:
             return cmd_scenes(args)
         if args.command == "resume":
             return cmd_resume(args)
+        if args.command == "bench":
+            from . import bench
+            out = args.out or f"outputs/bench-{args.what}"
+            if args.what == "speed":
+                bench.speed(out, quick=args.quick, arch=args.arch)
+            else:
+                bench.accuracy(out, quick=args.quick)
+            print(f"results in {out}")
+            return 0
         ap.print_help()
         return 0
     except InputError as exc:  # MeshError is an InputError

@@ -272,14 +272,22 @@ def scene_module(name_or_path):
     return mod
 
 
-def load_scene(name_or_path, *, arch="cpu", precision="f64", quiet=False, **params) -> "SceneRun":
-    """Validate ``params`` against the scene's PARAMS, build it and return a SceneRun."""
+def load_scene(name_or_path, *, arch="cpu", precision="f64", quiet=False, dt_safety=None,
+               **params) -> "SceneRun":
+    """Validate ``params`` against the scene's PARAMS, build it and return a SceneRun.
+
+    arch, precision: of the Taichi runtime; dt_safety: time step as a fraction of the
+    critical step (None: the scene's, 0.9)."""
     mod = scene_module(name_or_path)
     validate(mod.PARAMS, params)  # errors before any meshing
     t0 = _time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         scene = mod.build(**params)
+    if dt_safety is not None:
+        if not 0 < dt_safety <= 1:
+            raise InputError("dt_safety", f"must be in (0, 1] (got {dt_safety})")
+        scene.dt_safety = float(dt_safety)
     for w in caught:  # pass on what is not ours to count
         if w.category is not UserWarning:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)

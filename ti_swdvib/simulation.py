@@ -99,6 +99,7 @@ class Simulation:
         self.groups: list[dict] = []
         self._bc_kind = np.zeros((len(self.points), 2), np.int32)
         self._initial_energy = 0.0
+        self._energy_scale = 0.0
         self.forces.cell_pass(True)
         self.forces.gather(self.dt, False)
 
@@ -239,6 +240,7 @@ class Simulation:
         runtime.check(self.epoch)
         out = {f"state_{k}": v for k, v in self.state.to_numpy().items()}
         out.update(n_steps=np.int64(self.n_steps), initial_energy=np.float64(self._initial_energy),
+                   energy_scale=np.float64(self._energy_scale),
                    points_hash=np.frombuffer(_hash(self.points, self.cells), np.uint8))
         return out
 
@@ -251,6 +253,7 @@ class Simulation:
         self.n_steps = int(arrays["n_steps"])
         self.time = self.n_steps * self.dt
         self._initial_energy = float(arrays["initial_energy"])
+        self._energy_scale = float(arrays["energy_scale"])
 
     # -- state access --------------------------------------------------------------------
     @property
@@ -347,7 +350,7 @@ class Simulation:
     def energies(self) -> dict:
         """Energies [J]: kinetic, stored (elastic), plastic and fracture dissipation, damping
         work, external work, and the balance error (W_ext + E_0 - all the others) relative
-        to max(|W_ext| + E_0, stored + kinetic + dissipated)."""
+        to the largest of |W_ext| + E_0 and stored + kinetic + dissipated seen so far."""
         runtime.check(self.epoch)
         stored, plastic, fracture = self._cell_energy_totals()
         kinetic = self._kinetic()
@@ -355,7 +358,13 @@ class Simulation:
         external = float(self.state.w_ext.to_numpy().sum())
         out = kinetic + stored + plastic + fracture + damping
         inp = external + self._initial_energy
-        scale = max(abs(external) + abs(self._initial_energy), out, 1e-300)
+        # relative to the largest energy the run has held so far; energies below a
+        # billionth of the body's elastic energy at the yield strain are round-off
+        m = self.material
+        floor = 1e-9 * 0.5 * m.E * min(m.eps_y, 1.0) ** 2 * self.cal.area.sum() * m.thickness
+        self._energy_scale = max(self._energy_scale, abs(external) + abs(self._initial_energy),
+                                 out, floor)
+        scale = self._energy_scale
         return {"kinetic": kinetic, "stored": float(stored), "plastic": float(plastic),
                 "fracture": float(fracture), "damping": damping, "external": external,
                 "balance_error": (inp - out) / scale}
