@@ -91,6 +91,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="a small grid (minutes)")
     b.add_argument("--out", default=None, help="output folder (default outputs/bench-WHAT)")
     b.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
+    from .sweep import add_parser as add_sweep_parser
+    add_sweep_parser(sub)
     rs = sub.add_parser("resume", help="continue a run from its last checkpoint")
     rs.add_argument("dir", help="the run folder")
     rs.add_argument("--quiet", action="store_true")
@@ -236,6 +238,9 @@ def main(argv=None) -> int:
             return cmd_scenes(args)
         if args.command == "resume":
             return cmd_resume(args)
+        if args.command == "sweep":
+            from .sweep import cli_main
+            return cli_main(args)
         if args.command == "bench":
             from . import bench
             out = args.out or f"outputs/bench-{args.what}"
