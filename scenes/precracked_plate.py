@@ -46,7 +46,7 @@ import numpy as np
 
 from ti_swdvib import Material
 from ti_swdvib.loading import PiecewiseLinear, edge_nodes
-from ti_swdvib.scene import Real, Scene, axial_frequency, validate
+from ti_swdvib.scene import Real, Scene, axial_frequency, uniaxial_supports, validate
 
 PARAMS = {
     "width": (0.1, "m", "plate width", Real(0.0, 10.0, open_lo=True)),
@@ -141,10 +141,7 @@ def build(**params) -> Scene:
     X = mesh.points
     bottom, top = edge_nodes(X, "bottom"), edge_nodes(X, "top")
 
-    def setup(sim):
-        sim.fix(bottom, "y")
-        sim.fix(bottom[np.argmin(X[bottom, 0])], "x")
-        return {"top": sim.prescribe(top, path, (0.0, 1.0), "y")}
+    setup = uniaxial_supports(bottom, top, X, path)
 
     def measure(sim, g):
         return {"strain": float(sim.displacements[top, 1].mean()) / H,

@@ -37,11 +37,11 @@ Parameters (name: default [unit] meaning):
 
 Effects: angles, plasticity, fracture (+ damping in quasi-static mode).
 """
-import numpy as np
 
 from ti_swdvib import Material
 from ti_swdvib.loading import edge_nodes
-from ti_swdvib.scene import Real, Scene, expected_time, loading_params, steady_loading, validate
+from ti_swdvib.scene import (
+    Real, Scene, expected_time, loading_params, steady_loading, uniaxial_supports, validate)
 
 PARAMS = {
     "width": (0.05, "m", "specimen width", Real(0.0, 10.0, open_lo=True)),
@@ -79,10 +79,7 @@ def build(**params) -> Scene:
     X = mesh.points
     bottom, top = edge_nodes(X, "bottom"), edge_nodes(X, "top")
 
-    def setup(sim):
-        sim.fix(bottom, "y")
-        sim.fix(bottom[np.argmin(X[bottom, 0])], "x")
-        return {"top": sim.prescribe(top, path, (0.0, 1.0), "y")}
+    setup = uniaxial_supports(bottom, top, X, path)
 
     def measure(sim, g):
         strain = float(sim.displacements[top, 1].mean()) / H

@@ -36,7 +36,9 @@ import numpy as np
 
 from ti_swdvib import Material
 from ti_swdvib.loading import edge_nodes
-from ti_swdvib.scene import Real, Scene, Text, expected_time, loading_params, steady_loading, validate
+from ti_swdvib.scene import (
+    Real, Scene, Text, expected_time, loading_params, steady_loading, uniaxial_supports,
+    validate)
 
 PARAMS = {
     "width": (0.05, "m", "specimen width (ignored with mesh)", Real(0.0, 10.0, open_lo=True)),
@@ -78,10 +80,7 @@ def build(**params) -> Scene:
     if len(left) == 0 or len(right) == 0:  # a mesh without straight sides: extreme nodes
         left, right = np.array([np.argmin(X[:, 0])]), np.array([np.argmax(X[:, 0])])
 
-    def setup(sim):
-        sim.fix(bottom, "y")
-        sim.fix(bottom[np.argmin(X[bottom, 0])], "x")
-        return {"top": sim.prescribe(top, path, (0.0, 1.0), "y")}
+    setup = uniaxial_supports(bottom, top, X, path)
 
     def measure(sim, g):
         u = sim.displacements

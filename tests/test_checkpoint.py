@@ -1,7 +1,6 @@
 """Checkpoint and restart: a run killed with SIGKILL and resumed equals the uninterrupted
 run bit for bit; Ctrl-C stops with a checkpoint and a summary saying so."""
 import json
-import os
 import signal
 import subprocess
 import sys

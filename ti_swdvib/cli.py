@@ -35,16 +35,22 @@ def parse_value(text: str):
     return v
 
 
+def split_assignment(item: str, flag: str, form: str = "key=value"):
+    """'key=text' -> (key, text), with one-line errors naming ``flag``."""
+    if "=" not in item:
+        raise InputError(flag, f"expected {form} (got {item!r})")
+    k, v = item.split("=", 1)
+    k = k.strip()
+    if not k.isidentifier():
+        raise InputError(flag, f"bad parameter name {k!r}")
+    return k, v
+
+
 def parse_sets(items) -> dict:
     """["k=v", ...] -> {k: parsed v}."""
     out = {}
     for item in items or ():
-        if "=" not in item:
-            raise InputError("--set", f"expected key=value (got {item!r})")
-        k, v = item.split("=", 1)
-        k = k.strip()
-        if not k.isidentifier():
-            raise InputError("--set", f"bad parameter name {k!r}")
+        k, v = split_assignment(item, "--set")
         out[k] = parse_value(v)
     return out
 

@@ -22,7 +22,6 @@ principal stress.
 """
 from __future__ import annotations
 
-import os
 import weakref
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -117,18 +116,10 @@ def plastic_strain(eps_p: np.ndarray, bond_alive: np.ndarray) -> np.ndarray:
 def _atomic(path, write_to):
     """Call ``write_to(tmp_path)`` for a temporary file next to ``path``, then move it
     into place (os.replace): readers never see a partial file."""
-    import tempfile
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    from .atomic import replacing
+    with replacing(path) as tmp:
         write_to(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    return Path(path)
 
 
 class FieldSeries:

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Callable
@@ -377,17 +375,13 @@ class Mesh:
         pts3[:, :2] = self.points  # most formats expect 3D points
         out = meshio.Mesh(pts3, [("triangle", np.asarray(self.cells))])
         kwargs = {"data_format": "XML"} if suffix in (".xdmf", ".xmf") else {}
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.stem}.", suffix=path.suffix)
-        os.close(fd)
+        from .atomic import replacing
         try:
-            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            with replacing(path) as tmp, contextlib.redirect_stdout(io.StringIO()), \
+                    contextlib.redirect_stderr(io.StringIO()):
                 meshio.write(tmp, out, **kwargs)
-            os.replace(tmp, path)
         except (Exception, SystemExit) as exc:
             raise MeshError(f"cannot write {path}: {_describe(exc, path)}", field="mesh.path") from None
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
         return path
 
     @classmethod

@@ -575,17 +575,10 @@ class Renderer:
 # ---------------------------------------------------------------------- PNG convenience
 def _atomic_image(path, img):
     import imageio.v2 as imageio
+    from .atomic import replacing
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
-                               suffix=path.suffix or ".png")
-    os.close(fd)
-    try:
+    with replacing(path, suffix=path.suffix or ".png") as tmp:
         imageio.imwrite(tmp, img)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return path
 
 

@@ -35,7 +35,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .errors import InputError
-from .loading import Path, SteadyRate
+from .loading import SteadyRate
 
 #: the scenes shipped with the package: ``scenes/`` in the repository, next to the package
 SCENES_DIR = _FsPath(__file__).resolve().parent.parent / "scenes"
@@ -710,6 +710,18 @@ class FieldRecorder:
 
 # ------------------------------------------------------------------ shared by the scenes
 #: parameters of the loading, shared by the displacement-controlled scenes
+def uniaxial_supports(bottom, top, X, path):
+    """setup(sim) of a tension specimen: bottom nodes held in y (the left-most also in x,
+    against rigid motion), top nodes moved in y along ``path``; the group is "top"."""
+    anchor = bottom[np.argmin(X[bottom, 0])]
+
+    def setup(sim):
+        sim.fix(bottom, "y")
+        sim.fix(anchor, "x")
+        return {"top": sim.prescribe(top, path, (0.0, 1.0), "y")}
+    return setup
+
+
 def loading_params(strain_rate: float, damping: float = 0.5, velocity: float = 1.0) -> dict:
     """PARAMS rows for ``mode``, ``strain_rate``, ``damping``, ``velocity``."""
     return {

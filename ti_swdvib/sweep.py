@@ -122,12 +122,8 @@ def parse_grid(items) -> dict:
     """["dip=0,15,30", "h=2e-3,1e-3"] -> {"dip": [0, 15, 30], "h": [0.002, 0.001]}."""
     grid = {}
     for item in items or ():
-        if "=" not in item:
-            raise InputError("--grid", f"expected key=v1,v2,... (got {item!r})")
-        k, v = item.split("=", 1)
-        k = k.strip()
-        if not k.isidentifier():
-            raise InputError("--grid", f"bad parameter name {k!r}")
+        from .cli import split_assignment
+        k, v = split_assignment(item, "--grid", "key=v1,v2,...")
         if k in grid:
             raise InputError("--grid", f"{k} given twice; give all its values in one --grid {k}=v1,v2,...")
         parts = [p.strip() for p in v.split(",")]
