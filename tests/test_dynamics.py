@@ -112,7 +112,24 @@ def _pull_run(effects, material, steps=2000, damping=0.0, **kw):
     return sim
 
 
-def test_effects_off_equal_effects_inert_bitwise():
+@pytest.fixture
+def exact_math():
+    """Runtimes without LLVM fast-math for the test, then back to the default."""
+    from ti_swdvib import runtime
+    old = runtime._options["fast_math"]
+    runtime.configure(fast_math=False)
+    yield
+    runtime.configure(fast_math=old)
+
+
+@pytest.mark.parametrize("math_mode", ["fast", "exact"])
+def test_effects_off_equal_effects_inert(math_mode, request):
+    """Compiled out == compiled in but inert: bit for bit without fast-math; with it (the
+    default) LLVM may contract the two programs differently, to round-off (measured 5e-15)."""
+    if math_mode == "exact":
+        request.getfixturevalue("exact_math")
+    same = np.array_equal if math_mode == "exact" else \
+        (lambda a, b: np.abs(a - b).max() <= 1e-12 * np.abs(b).max())
     base = dict(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=50.0)
     full = ("angles", "plasticity", "fracture", "damping")
     cases = [
@@ -132,8 +149,8 @@ def test_effects_off_equal_effects_inert_bitwise():
         a = _pull_run(off, m_off)
         b = _pull_run(on, m_on)
         assert a.broken_bonds() > 0 or "fracture" not in off
-        assert np.array_equal(a.displacements, b.displacements), (off, on)
-        assert np.array_equal(a.state.eps_p.to_numpy(), b.state.eps_p.to_numpy())
+        assert same(a.displacements, b.displacements), (off, on)
+        assert same(a.state.eps_p.to_numpy(), b.state.eps_p.to_numpy())
         bits = ref.ALL_ALIVE if "angles" in off else 0b111  # corners only exist with angles
         assert np.array_equal(a.state.alive.to_numpy() & bits, b.state.alive.to_numpy() & bits)
 

@@ -55,7 +55,7 @@ class Verlet:
                 self.u[i][d] += dt * v1
             else:
                 u_new = self.bc_base[i][d] + self.bc_dir[i][d] * ti.cast(
-                    self.path_buf[s, self.bc_group[i]], self.real)
+                    self.path_buf[s, self.bc_group[i][d]], self.real)
                 du = u_new - self.u[i][d]
                 self.w_ext[i] += ti.cast(-0.5 * self.f[i][d] * du, ti.f64)
                 self.v[i][d] = du / dt

@@ -14,6 +14,16 @@ ARCHS = ("cpu", "cuda", "vulkan")
 PRECISIONS = ("f32", "f64")
 
 _current = {"key": None, "epoch": 0}
+#: LLVM fast-math: ~1.5x faster corner terms; same bits run to run, but an effect
+#: compiled out and the same effect made inert then agree to round-off (~1e-15), not bit
+#: for bit. TI_SWDVIB_FAST_MATH=0 (or configure(fast_math=False)) turns it off.
+_options = {"fast_math": os.environ.get("TI_SWDVIB_FAST_MATH", "1") not in ("0", "false", "no")}
+
+
+def configure(fast_math: bool | None = None):
+    """Set options of the runtimes started from now on (the next ensure() re-initialises)."""
+    if fast_math is not None:
+        _options["fast_math"] = bool(fast_math)
 
 
 def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = None) -> int:
@@ -27,16 +37,16 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
     if cpu_threads is None:
         env = os.environ.get("TI_SWDVIB_THREADS")
         cpu_threads = int(env) if env else None
-    key = (arch, precision, cpu_threads)
+    key = (arch, precision, cpu_threads, _options["fast_math"])
     if _current["key"] == key:
         return _current["epoch"]
     kwargs = dict(
         arch=getattr(ti, arch),
         default_fp=ti.f32 if precision == "f32" else ti.f64,
         default_ip=ti.i32,
-        # fast-math lets LLVM contract and reorder float ops; keeping it off makes a disabled
-        # effect and the same effect made inert give the same bits
-        fast_math=True,
+        # fast-math assumes no Inf/NaN, so the kernels see no inf (state.NEVER) and test
+        # finiteness on the exponent bits
+        fast_math=_options["fast_math"],
         random_seed=0,
         log_level=ti.WARN,
         offline_cache=True,

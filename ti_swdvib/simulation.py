@@ -97,7 +97,7 @@ class Simulation:
         self.n_steps = 0
         self.groups: list[dict] = []
         self._bc_kind = np.zeros((len(self.points), 2), np.int32)
-        self._initial_energy = 0.0
+        self._initial_energy = None  # E_0 of the balance: fixed at the first step
         self._energy_scale = 0.0
         self.forces.cell_pass(True)
         self.forces.gather(self.dt, False)
@@ -145,7 +145,7 @@ class Simulation:
             kind[idx, c] = PRESCRIBED
             base[idx, c] = u[idx, c] - direction[c] * path(self.time)
             dirs[idx, c] = direction[c]
-        group[idx] = gid
+            group[idx, c] = gid
         M.bc_kind.from_numpy(kind)
         M.bc_group.from_numpy(group)
         M.bc_base.from_numpy(base)
@@ -175,6 +175,9 @@ class Simulation:
         n = int(n)
         if n < 0:
             raise InputError("n", f"must be >= 0 (got {n})")
+        if self._initial_energy is None and n:
+            # whatever was set or prescribed before the first step is the initial state
+            self._initial_energy = self._state_energy()
         integ, forces = self.integrator, self.forces
         dt, c = self.dt, self.damping
         every = check_every if check_every else n
@@ -238,7 +241,8 @@ class Simulation:
         """Everything that evolves, as numpy arrays (bitwise), for a checkpoint."""
         runtime.check(self.epoch)
         out = {f"state_{k}": v for k, v in self.state.to_numpy().items()}
-        out.update(n_steps=np.int64(self.n_steps), initial_energy=np.float64(self._initial_energy),
+        e0 = self._initial_energy if self._initial_energy is not None else np.nan
+        out.update(n_steps=np.int64(self.n_steps), initial_energy=np.float64(e0),
                    energy_scale=np.float64(self._energy_scale),
                    points_hash=np.frombuffer(_hash(self.points, self.cells), np.uint8))
         return out
@@ -251,7 +255,8 @@ class Simulation:
         self.state.from_numpy({k[6:]: arrays[k] for k in arrays if k.startswith("state_")})
         self.n_steps = int(arrays["n_steps"])
         self.time = self.n_steps * self.dt
-        self._initial_energy = float(arrays["initial_energy"])
+        e0 = float(arrays["initial_energy"])
+        self._initial_energy = None if np.isnan(e0) else e0
         self._energy_scale = float(arrays["energy_scale"])
 
     # -- state access --------------------------------------------------------------------
@@ -293,8 +298,6 @@ class Simulation:
         # v_{n-1/2} such that the synchronous velocity at t_n is v
         vh = v * (1.0 + 0.5 * self.damping * self.dt) - 0.5 * self.dt * a
         self.state.v.from_numpy(vh.astype(self._npreal))
-        if self.n_steps == 0:
-            self._initial_energy = self._kinetic() + self._cell_energy_totals()[0]
 
     def internal_forces(self) -> np.ndarray:
         """Force the lattice exerts on each node (n,2) [N], = -dW/dx at the current state."""
@@ -341,6 +344,10 @@ class Simulation:
         free = self._bc_kind == 0
         return float(0.5 * (self.cal.node_mass[:, None] * np.where(free, vm * vp, 0.0)).sum())
 
+    def _state_energy(self) -> float:
+        """Kinetic + stored energy now [J]."""
+        return self._kinetic() + float(self._cell_energy_totals()[0])
+
     def _cell_energy_totals(self):
         self.forces.cell_energies()
         e = self.state.cell_energy.to_numpy()
@@ -356,12 +363,13 @@ class Simulation:
         damping = float(self.state.w_damp.to_numpy().sum())
         external = float(self.state.w_ext.to_numpy().sum())
         out = kinetic + stored + plastic + fracture + damping
-        inp = external + self._initial_energy
+        e0 = self._initial_energy if self._initial_energy is not None else kinetic + stored
+        inp = external + e0
         # relative to the largest energy the run has held so far; energies below a
         # billionth of the body's elastic energy at the yield strain are round-off
         m = self.material
         floor = 1e-9 * 0.5 * m.E * min(m.eps_y, 1.0) ** 2 * self.cal.area.sum() * m.thickness
-        self._energy_scale = max(self._energy_scale, abs(external) + abs(self._initial_energy),
+        self._energy_scale = max(self._energy_scale, abs(external) + abs(e0),
                                  out, floor)
         scale = self._energy_scale
         return {"kinetic": kinetic, "stored": float(stored), "plastic": float(plastic),

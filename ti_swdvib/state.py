@@ -68,7 +68,7 @@ class Model:
         # boundary masks: per node and component FREE or PRESCRIBED; a prescribed component
         # follows u = base + direction * path_value[group]
         self.bc_kind = ti.Vector.field(d, ti.i32, n)
-        self.bc_group = ti.field(ti.i32, n)
+        self.bc_group = ti.Vector.field(d, ti.i32, n)    # group of each prescribed component
         self.bc_base = ti.Vector.field(d, real, n)
         self.bc_dir = ti.Vector.field(d, real, n)
 

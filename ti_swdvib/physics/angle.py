@@ -5,17 +5,28 @@ import taichi as ti
 
 
 @ti.func
-def corner_delta(a, b, theta0):
-    """theta - theta0 wrapped to (-pi, pi], theta = atan2(a x b, a . b) [rad].
-
-    Wrapping keeps the term smooth when a corner opens past pi or a cell inverts.
-    """
-    d = ti.atan2(a[0] * b[1] - a[1] * b[0], a.dot(b)) - theta0
+def wrap_angle(d):
+    """d wrapped to (-pi, pi] [rad]: keeps the term smooth when a corner opens past pi or
+    a cell inverts."""
     if d > math.pi:
         d -= 2.0 * math.pi
     elif d < -math.pi:
         d += 2.0 * math.pi
     return d
+
+
+@ti.func
+def corner_delta(a, b, theta0):
+    """theta - theta0 wrapped to (-pi, pi], theta = atan2(a x b, a . b) [rad]."""
+    return wrap_angle(ti.atan2(a[0] * b[1] - a[1] * b[0], a.dot(b)) - theta0)
+
+
+@ti.func
+def edge_rotation(D, du):
+    """Rotation [rad] of an edge from its reference vector D to D + du, atan2(D x du,
+    D.D + D.du): it takes no difference of nearly equal angles, so f32 resolves the
+    rotation to its own relative precision (corner changes are differences of these)."""
+    return ti.atan2(D[0] * du[1] - D[1] * du[0], D.dot(D) + D.dot(du))
 
 
 @ti.func

@@ -8,7 +8,7 @@ variant (``assembly="atomic"``) is kept only to measure against.
 import taichi as ti
 
 from ..state import PRESCRIBED, bind_fields, finite
-from .angle import corner_delta, corner_forces
+from .angle import corner_delta, corner_forces, edge_rotation, wrap_angle
 from .bond import bond_dissipation, bond_update
 
 
@@ -40,21 +40,65 @@ class ForcePass:
         return ef, ep
 
     @ti.func
-    def _local_positions(self, nid):
-        """Current node positions relative to the cell's node 0 [m]: reference and
-        displacement differences are taken apart, so f32 keeps the strain resolution of
-        the displacements instead of that of absolute coordinates."""
-        x = ti.Matrix.zero(self.real, self.NV, self.dim)
+    def _kinematics(self, c, nid):
+        """Cell c now: node positions relative to its node 0 (NV x dim) [m], bond lengths
+        and strains (NB), and with angles the corner angle changes (NC) [rad].
+
+        Reference and displacement differences are taken apart. In f32 the strain is
+        (2 D.du + du.du) / (l0 (l + l0)) and each corner change the difference of two
+        edge rotations, so both keep the relative precision of the displacements instead
+        of cancelling in (l - l0) and (theta - theta0). f64 uses the direct forms, with the
+        third corner change of a triangle that keeps its orientation from the angle sum
+        (one atan2 less).
+        """
         X0, u0 = self.X[nid[0]], self.u[nid[0]]
+        Xr = ti.Matrix.zero(self.real, self.NV, self.dim)
+        ur = ti.Matrix.zero(self.real, self.NV, self.dim)
         for a in ti.static(range(1, self.NV)):
-            x[a, :] = (self.X[nid[a]] - X0) + (self.u[nid[a]] - u0)
-        return x
+            Xr[a, :] = self.X[nid[a]] - X0
+            ur[a, :] = self.u[nid[a]] - u0
+        x = Xr + ur
+        l0 = self.l0[c]
+        l = ti.Vector.zero(self.real, self.NB)
+        eps = ti.Vector.zero(self.real, self.NB)
+        rot = ti.Vector.zero(self.real, self.NB)
+        precise = ti.static(self.real == ti.f32 and self.dim == 2)
+        for e in ti.static(range(self.NB)):
+            i, j = ti.static(self.bond_nodes[e])
+            D = Xr[j, :] - Xr[i, :]
+            du = ur[j, :] - ur[i, :]
+            l[e] = (D + du).norm()
+            if ti.static(precise):
+                eps[e] = (2.0 * D.dot(du) + du.dot(du)) / (l0[e] * (l[e] + l0[e]))
+                if ti.static(self.angles):
+                    rot[e] = edge_rotation(D, du)
+            else:
+                eps[e] = (l[e] - l0[e]) / l0[e]
+        dth = ti.Vector.zero(self.real, self.NC)
+        if ti.static(self.angles):
+            th0 = self.theta0[c]
+            if ti.static(precise):
+                for ci in ti.static(range(self.NC)):
+                    ba, bb = ti.static(self.corner_bonds[ci])  # edges I->J and K->I
+                    dth[ci] = wrap_angle(rot[bb] - rot[ba])
+            else:
+                for ci in ti.static(range(self.NC)):
+                    I, J, K = ti.static(self.corner_nodes[ci])
+                    if ti.static(self.dim == 2 and ci == 2):
+                        # a triangle that keeps its orientation keeps its angle sum (pi)
+                        if x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0] > 0.0:
+                            dth[ci] = -(dth[0] + dth[1])
+                        else:
+                            dth[ci] = corner_delta(x[J, :] - x[I, :], x[K, :] - x[I, :], th0[ci])
+                    else:
+                        dth[ci] = corner_delta(x[J, :] - x[I, :], x[K, :] - x[I, :], th0[ci])
+        return x, l, eps, dth
 
     @ti.func
     def _cell(self, c, update: ti.template()):
         """Forces of cell c on its nodes (rows of a NV x dim matrix); updates its state."""
         nid = self.cell_nodes[c]
-        x = self._local_positions(nid)
+        x, l, eps, dths = self._kinematics(c, nid)
         fs = ti.Matrix.zero(self.real, self.NV, self.dim)
         l0, k = self.l0[c], self.k[c]
         ef, ep = self._bond_state(c)
@@ -62,44 +106,24 @@ class ForcePass:
         for e in ti.static(range(self.NB)):
             i, j = ti.static(self.bond_nodes[e])
             d = x[j, :] - x[i, :]
-            l = d.norm()
-            eps = (l - l0[e]) / l0[e]
-            g, ep_e, al = bond_update(eps, ep[e], (alive >> e) & 1 == 1, ef[e], self.eps_y,
+            g, ep_e, al = bond_update(eps[e], ep[e], (alive >> e) & 1 == 1, ef[e], self.eps_y,
                                       self.eps_b, self.alpha, self.plasticity, self.fracture,
                                       update)
             ep[e] = ep_e
             if not al:
                 alive &= ~(1 << e)
-            F = (k[e] * l0[e] * g / l) * d
+            F = (k[e] * l0[e] * g / l[e]) * d
             fs[j, :] -= F
             fs[i, :] += F
         released = 0.0
         if ti.static(self.angles):
             lam = self.lam[c]
             th0 = self.theta0[c]
-            dth0 = 0.0
-            dth1 = 0.0
-            orient = 0.0
-            if ti.static(self.dim == 2):
-                orient = x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0]  # 2 x signed area
             for ci in ti.static(range(self.NC)):
                 I, J, K = ti.static(self.corner_nodes[ci])
                 a = x[J, :] - x[I, :]
                 b = x[K, :] - x[I, :]
-                dth = 0.0
-                if ti.static(self.dim == 2 and ci == 2):
-                    # a triangle that keeps its orientation keeps its angle sum (pi), so the
-                    # third change follows from the other two: one atan2 less per cell
-                    if orient > 0.0:
-                        dth = -(dth0 + dth1)
-                    else:
-                        dth = corner_delta(a, b, th0[ci])
-                else:
-                    dth = corner_delta(a, b, th0[ci])
-                if ti.static(ci == 0):
-                    dth0 = dth
-                if ti.static(ci == 1):
-                    dth1 = dth
+                dth = dths[ci]
                 bit = ti.static(1 << (self.NB + ci))
                 on = (alive & bit) != 0
                 if ti.static(self.fracture and update):
@@ -176,7 +200,7 @@ class ForcePass:
     def cell_energies(self):
         """Per cell: stored energy, plastic and fracture dissipation [J] (f64)."""
         for c in range(self.n_cells):
-            x = self._local_positions(self.cell_nodes[c])
+            x, l, eps, dth = self._kinematics(c, self.cell_nodes[c])
             l0, k = self.l0[c], self.k[c]
             ef, ep = self._bond_state(c)
             alive = self.alive[c]
@@ -184,11 +208,10 @@ class ForcePass:
             plastic = ti.f64(0.0)
             frac = self.released[c]
             for e in ti.static(range(self.NB)):
-                i, j = ti.static(self.bond_nodes[e])
                 al = (alive >> e) & 1 == 1
                 kl2 = ti.cast(k[e] * l0[e] * l0[e], ti.f64)
                 if al:
-                    el = ti.cast(((x[j, :] - x[i, :]).norm() - l0[e]) / l0[e] - ep[e], ti.f64)
+                    el = ti.cast(eps[e] - ep[e], ti.f64)
                     stored += 0.5 * kl2 * el * el
                 if ti.static(self.plasticity or self.fracture):
                     p, fr = bond_dissipation(ep[e], al, ef[e], self.eps_y, self.eps_b,
@@ -197,11 +220,8 @@ class ForcePass:
                     frac += kl2 * ti.cast(fr, ti.f64)
             if ti.static(self.angles):
                 lam = ti.cast(self.lam[c], ti.f64)
-                th0 = self.theta0[c]
                 for ci in ti.static(range(self.NC)):
-                    I, J, K = ti.static(self.corner_nodes[ci])
                     if alive & ti.static(1 << (self.NB + ci)) != 0:
-                        dth = ti.cast(corner_delta(x[J, :] - x[I, :], x[K, :] - x[I, :],
-                                                   th0[ci]), ti.f64)
-                        stored += 0.5 * lam * dth * dth
+                        d = ti.cast(dth[ci], ti.f64)
+                        stored += 0.5 * lam * d * d
             self.cell_energy[c] = ti.Vector([stored, plastic, frac])
