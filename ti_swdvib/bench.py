@@ -244,7 +244,7 @@ def _plot_speed(path, rows):
 # ----------------------------------------------------------------- accuracy vs cost
 #: mesh levels of rock_tension: (h, h_tip) [m]
 H_LEVELS = ((4e-3, 1.5e-3), (3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4))
-RATES = (0.4, 0.1, 0.025)          # quasi-static strain rates [1/s]
+RATES = (0.4, 0.1, 0.05)           # quasi-static strain rates [1/s]
 DT_SAFETY = (0.9, 0.5)
 #: the --quick grid: coarse meshes and fast loading, to check the machinery in a minute
 QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3))

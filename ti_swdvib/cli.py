@@ -65,9 +65,17 @@ def slug(params: dict) -> str:
     return re.sub(r"[^A-Za-z0-9=._+-]", "_", "_".join(parts))[:120]
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line on stderr and exit status 2."""
+
+    def error(self, message):
+        sys.stderr.write(f"error: {self.prog}: {message} (see --help)\n")
+        sys.exit(2)
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
-    ap = argparse.ArgumentParser(prog="ti-swdvib", description="Elastoplastic SW-DVIB lattice "
+    ap = OneLineParser(prog="ti-swdvib", description="Elastoplastic SW-DVIB lattice "
                                  "simulations of fracture in rock")
     ap.add_argument("--version", action="version", version=f"ti-swdvib {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
