@@ -11,6 +11,13 @@ def _umask() -> int:
     return mask
 
 
+def publish(tmp, path):
+    """Move a finished temporary file into place, readable as the umask allows (mkstemp
+    makes 0600; results are for sharing)."""
+    os.chmod(tmp, 0o666 & ~_umask())
+    os.replace(tmp, path)
+
+
 @contextlib.contextmanager
 def replacing(path, suffix=None):
     """Yield a temporary path in the folder of ``path``; when the block ends without an
@@ -25,8 +32,7 @@ def replacing(path, suffix=None):
     os.close(fd)
     try:
         yield tmp
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; results are for sharing
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)

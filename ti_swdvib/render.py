@@ -671,7 +671,8 @@ class MovieWriter:
                 return None
             self._writer.close()
             self._writer = None
-            os.replace(self._tmp, self.path)
+            from .atomic import publish
+            publish(self._tmp, self.path)
             if self.gif and self._gif_frames:
                 self._write_gif()
             return self.path
@@ -680,18 +681,12 @@ class MovieWriter:
 
     def _write_gif(self):
         from PIL import Image
-        gif = self.path.with_suffix(".gif")
-        fd, tmp = tempfile.mkstemp(dir=gif.parent, prefix=f".{gif.stem}.", suffix=".gif")
-        os.close(fd)
-        try:
+        from .atomic import replacing
+        with replacing(self.path.with_suffix(".gif")) as tmp:
             ims = [Image.fromarray(f) for f in self._gif_frames]
             every = max(1, int(round(self.fps / self.gif_fps)))
             ims[0].save(tmp, save_all=True, append_images=ims[1:], loop=0,
                         duration=int(round(1000.0 * every / self.fps)))
-            os.replace(tmp, gif)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
 
     def abort(self):
         """Drop the movie being written (no file is left)."""
