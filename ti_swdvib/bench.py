@@ -282,7 +282,9 @@ def accuracy_cases(quick: bool = False) -> list[dict]:
     return cases
 
 
-def _run_case(scene, params, precision="f64", dt_safety=None):
+def _run_case(scene, params, precision="f64", dt_safety=None, probe=False):
+    """(run, summary, wall time [s]); with ``probe`` the crack-tip probe of the sweep
+    records where bonds break first (run.crack_probe)."""
     import warnings
 
     from .scene import load_scene
@@ -291,17 +293,19 @@ def _run_case(scene, params, precision="f64", dt_safety=None):
         warnings.simplefilter("ignore")
         t0 = time.perf_counter()
         run = load_scene(scene, precision=precision, quiet=True, dt_safety=dt_safety, **params)
+        if probe:
+            from .probes import CrackTipProbe
+            run.crack_probe = CrackTipProbe.for_run(run)
+            run.crack_probe.attach(run)
         run.run(progress=False)
         wall = time.perf_counter() - t0
     return run, run.summary(), wall
 
 
 def _initiation_angles(run):
-    try:
-        from .probes import initiation_angles_of_run
-    except ImportError:
-        return (float("nan"), float("nan"))
-    return initiation_angles_of_run(run)
+    """Initiation angle [deg from horizontal] at the two pre-crack tips (NaN: none)."""
+    a = list(run.crack_probe.angles()) + [float("nan")] * 2
+    return a[0], a[1]
 
 
 def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]:
@@ -313,7 +317,7 @@ def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]
         params = dict(dip=c["dip"], h=c["h"], h_tip=c["h_tip"], strain_rate=c["strain_rate"])
         if c["effects"] == "no-damping":
             params["damping"] = 0.0
-        run, s, wall = _run_case("rock_tension", params, c["precision"], c["dt_safety"])
+        run, s, wall = _run_case("rock_tension", params, c["precision"], c["dt_safety"], probe=True)
         a = _initiation_angles(run)
         row = dict(case="rock_tension", dip=c["dip"], h=c["h"], h_tip=c["h_tip"],
                    strain_rate=c["strain_rate"], dt_safety=c["dt_safety"],
@@ -431,11 +435,14 @@ def _plot_accuracy(path, rows):
         if not pts:
             ax.set_visible(False)
             continue
-        for dip, mk in ((45.0, "o"), (90.0, "s"), (None, "^")):
-            sel = [(w, e) for w, e, r in pts if r.get("dip") == dip]
+        groups = [(f"rock_tension dip {d:.0f}", mk, lambda r, d=d: r.get("case") == "rock_tension"
+                   and r.get("dip") == d) for d, mk in ((45.0, "o"), (90.0, "s"))]
+        groups += [(case, "^", lambda r, c=case: r.get("case") == c)
+                   for case in ("patch_test", "fracture_energy")]
+        for label, mk, member in groups:
+            sel = [(w, e) for w, e, r in pts if member(r)]
             if sel:
-                ax.plot(*zip(*sel), mk, ls="none", alpha=0.7,
-                        label=f"dip {dip:.0f}" if dip is not None else pts[0][2].get("case", ""))
+                ax.plot(*zip(*sel), mk, ls="none", alpha=0.7, label=label)
         front = _pareto([(w, e) for w, e, _ in pts])
         fp = sorted((pts[i][0], pts[i][1]) for i in front)
         ax.plot(*zip(*fp), "k-", lw=1, label="Pareto front")
