@@ -44,9 +44,9 @@ Effects: angles, plasticity, damping (no fracture).
 """
 import numpy as np
 
-from ti_swdvib import Material
 from ti_swdvib.loading import PiecewiseLinear, edge_nodes
-from ti_swdvib.scene import Real, Scene, axial_frequency, uniaxial_supports, validate
+from ti_swdvib.scene import (
+    Real, Scene, axial_frequency, material_of, material_params, uniaxial_supports, validate)
 
 PARAMS = {
     "width": (0.1, "m", "plate width", Real(0.0, 10.0, open_lo=True)),
@@ -55,12 +55,7 @@ PARAMS = {
     "crack_width": (5e-4, "m", "pre-crack slit width", Real(0.0, 0.01, open_lo=True)),
     "h": (4e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (1e-3, "m", "mesh size at the pre-crack tips", Real(1e-5, 1.0)),
-    "E": (40e9, "Pa", "Young's modulus", Real(0.0, None, open_lo=True)),
-    "nu": (0.2, "-", "Poisson ratio", Real(-0.99, 1 / 3)),
-    "rho": (2400.0, "kg/m^3", "density", Real(0.0, None, open_lo=True)),
-    "thickness": (1.0, "m", "out-of-plane thickness", Real(0.0, None, open_lo=True)),
-    "eps_y": (1e-3, "-", "bond yield strain", Real(0.0, None, open_lo=True)),
-    "alpha": (0.2, "-", "hardening slope / elastic slope", Real(0.0, 0.999)),
+    **material_params(E=40e9, rho=2400.0, eps_y=1e-3, alpha=0.2),
     "strain_peak": (3e-3, "-", "strain at pseudo-time 10", Real(0.0, 0.1, open_lo=True)),
     "time_scale": (1.2e-4, "s", "real seconds per unit of pseudo-time", Real(0.0, None, open_lo=True)),
     "damping": (0.5, "-", "damping c / lowest axial frequency", Real(0.0, 10.0)),
@@ -133,8 +128,7 @@ def build(**params) -> Scene:
     W, H = p["width"], p["height"]
     mesh = plate_with_central_crack(W, H, p["crack_length"], p["h"], crack_width=p["crack_width"],
                                     h_tip=min(p["h_tip"], p["h"]))
-    mat = Material(E=p["E"], nu=p["nu"], rho=p["rho"], thickness=p["thickness"], eps_y=p["eps_y"],
-                   eps_b=float("inf"), alpha=p["alpha"])
+    mat = material_of(p, eps_b=float("inf"))
     ts = p["time_scale"]
     path = PiecewiseLinear((0.0, 10.0 * ts, 20.0 * ts), (0.0, p["strain_peak"] * H, 0.0))
     c = p["damping"] * axial_frequency(mat, H)

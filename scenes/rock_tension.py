@@ -38,10 +38,10 @@ Parameters (name: default [unit] meaning):
 Effects: angles, plasticity, fracture (+ damping in quasi-static mode).
 """
 
-from ti_swdvib import Material
 from ti_swdvib.loading import edge_nodes
 from ti_swdvib.scene import (
-    Real, Scene, expected_time, loading_params, steady_loading, uniaxial_supports, validate)
+    Real, Scene, expected_time, loading_params, material_of, material_params,
+    steady_loading, uniaxial_supports, validate)
 
 PARAMS = {
     "width": (0.05, "m", "specimen width", Real(0.0, 10.0, open_lo=True)),
@@ -52,13 +52,8 @@ PARAMS = {
     "h": (2e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (7e-4, "m", "mesh size at the pre-crack tips", Real(1e-5, 1.0)),
     "refine_radius": (2.5e-3, "m", "radius of the h_tip zone around each tip", Real(0.0, 1.0, open_lo=True)),
-    "E": (5.17e9, "Pa", "Young's modulus", Real(0.0, None, open_lo=True)),
-    "nu": (0.2, "-", "Poisson ratio", Real(-0.99, 1 / 3)),
-    "rho": (2700.0, "kg/m^3", "density", Real(0.0, None, open_lo=True)),
-    "thickness": (1.0, "m", "out-of-plane thickness", Real(0.0, None, open_lo=True)),
-    "eps_y": (5.1e-4, "-", "bond yield strain", Real(0.0, None, open_lo=True)),
+    **material_params(E=5.17e9, rho=2700.0, eps_y=5.1e-4, alpha=0.2),
     "eps_b": (8.67e-4, "-", "bond strain at the peak force", Real(0.0, None, open_lo=True)),
-    "alpha": (0.2, "-", "hardening slope / elastic slope", Real(0.0, 0.999)),
     "G_F": (20.0, "J/m^2", "fracture energy (None: Case I)", Real(0.0, None, none=True)),
     **loading_params(strain_rate=0.1, damping=0.25, velocity=0.5),
     "strain_max": (2e-3, "-", "stop at this strain", Real(0.0, None, open_lo=True)),
@@ -73,8 +68,7 @@ def build(**params) -> Scene:
     W, H = p["width"], p["height"]
     mesh = slit_specimen(W, H, p["crack_length"], p["dip"], p["h"], crack_width=p["crack_width"],
                          h_tip=min(p["h_tip"], p["h"]), refine_radius=p["refine_radius"])
-    mat = Material(E=p["E"], nu=p["nu"], rho=p["rho"], thickness=p["thickness"], eps_y=p["eps_y"],
-                   eps_b=p["eps_b"], alpha=p["alpha"], G_F=p["G_F"])
+    mat = material_of(p)
     path, c, extra, loading = steady_loading(p, mat, H)
     X = mesh.points
     bottom, top = edge_nodes(X, "bottom"), edge_nodes(X, "top")

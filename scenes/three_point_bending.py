@@ -47,8 +47,9 @@ import math
 
 import numpy as np
 
-from ti_swdvib import Material
-from ti_swdvib.scene import Choice, Real, Scene, expected_time, loading_params, steady_loading, validate
+from ti_swdvib.scene import (
+    Choice, Real, Scene, expected_time, loading_params, material_of, material_params,
+    steady_loading, validate)
 
 PARAMS = {
     "case": (1, "-", "1: no fracture energy (Case I); 2: with G_F (Case II)", Choice(1, 2)),
@@ -59,13 +60,8 @@ PARAMS = {
     "notch_width": (1e-3, "m", "notch width", Real(0.0, 0.1, open_lo=True)),
     "h": (5e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (6e-4, "m", "mesh size at the notch tip and along the ligament", Real(1e-5, 1.0)),
-    "E": (42.41e9, "Pa", "Young's modulus", Real(0.0, None, open_lo=True)),
-    "nu": (0.2, "-", "Poisson ratio", Real(-0.99, 1 / 3)),
-    "rho": (2700.0, "kg/m^3", "density", Real(0.0, None, open_lo=True)),
-    "thickness": (1.0, "m", "out-of-plane thickness", Real(0.0, None, open_lo=True)),
-    "eps_y": (1e-3, "-", "bond yield strain", Real(0.0, None, open_lo=True)),
+    **material_params(E=42.41e9, rho=2700.0, eps_y=1e-3, alpha=0.2),
     "eps_b": (2e-3, "-", "bond strain at the peak force", Real(0.0, None, open_lo=True)),
-    "alpha": (0.2, "-", "hardening slope / elastic slope", Real(0.0, 0.999)),
     "G_F": (45.0, "J/m^2", "fracture energy of case 2", Real(0.0, None, open_lo=True)),
     "load_width": (4e-3, "m", "width of the loaded top patch", Real(0.0, 1.0)),
     "support_width": (4e-3, "m", "width of each support patch", Real(0.0, 1.0)),
@@ -92,8 +88,7 @@ def build(**params) -> Scene:
         raise InputError("span", f"must be < length = {L:g} m (got {S:g})")
     mesh = notched_beam(L, H, p["notch_depth"], p["h"], notch_width=p["notch_width"],
                         h_tip=min(p["h_tip"], p["h"]))
-    mat = Material(E=p["E"], nu=p["nu"], rho=p["rho"], thickness=p["thickness"], eps_y=p["eps_y"],
-                   eps_b=p["eps_b"], alpha=p["alpha"], G_F=p["G_F"] if p["case"] == 2 else None)
+    mat = material_of(p, G_F=p["G_F"] if p["case"] == 2 else None)
     w1 = (math.pi / S) ** 2 * math.sqrt(mat.E * H ** 2 / (12.0 * mat.rho))
     path, c, extra, loading = steady_loading(p, mat, S, omega_1=w1)
     X = mesh.points

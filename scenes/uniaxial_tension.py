@@ -34,24 +34,18 @@ import math
 
 import numpy as np
 
-from ti_swdvib import Material
 from ti_swdvib.loading import edge_nodes
 from ti_swdvib.scene import (
-    Real, Scene, Text, expected_time, loading_params, steady_loading, uniaxial_supports,
-    validate)
+    Real, Scene, Text, expected_time, loading_params, material_of, material_params,
+    steady_loading, uniaxial_supports, validate)
 
 PARAMS = {
     "width": (0.05, "m", "specimen width (ignored with mesh)", Real(0.0, 10.0, open_lo=True)),
     "height": (0.1, "m", "specimen height (ignored with mesh)", Real(0.0, 10.0, open_lo=True)),
     "h": (4e-3, "m", "mesh size", Real(1e-5, 1.0)),
     "mesh": (None, "path", "meshio-readable triangle mesh to use instead", Text()),
-    "E": (30e9, "Pa", "Young's modulus", Real(0.0, None, open_lo=True)),
-    "nu": (0.2, "-", "Poisson ratio", Real(-0.99, 1 / 3)),
-    "rho": (2700.0, "kg/m^3", "density", Real(0.0, None, open_lo=True)),
-    "thickness": (1.0, "m", "out-of-plane thickness", Real(0.0, None, open_lo=True)),
-    "eps_y": (1e-3, "-", "bond yield strain", Real(0.0, None, open_lo=True)),
+    **material_params(E=30e9, rho=2700.0, eps_y=1e-3, alpha=0.2),
     "eps_b": (3e-3, "-", "bond strain at the peak force (inf: no fracture)", Real(0.0, math.inf, open_lo=True)),
-    "alpha": (0.2, "-", "hardening slope / elastic slope", Real(0.0, 0.999)),
     "G_F": (None, "J/m^2", "fracture energy (None: Case I)", Real(0.0, None, none=True)),
     **loading_params(strain_rate=0.3, damping=0.5, velocity=1.0),
     "strain_max": (5e-3, "-", "stop at this strain", Real(0.0, None, open_lo=True)),
@@ -71,8 +65,7 @@ def build(**params) -> Scene:
     X = mesh.points
     lo, hi = X.min(0), X.max(0)
     W, H = float(hi[0] - lo[0]), float(hi[1] - lo[1])
-    mat = Material(E=p["E"], nu=p["nu"], rho=p["rho"], thickness=p["thickness"], eps_y=p["eps_y"],
-                   eps_b=p["eps_b"], alpha=p["alpha"], G_F=p["G_F"])
+    mat = material_of(p)
     path, c, extra, loading = steady_loading(p, mat, H)
     effects = ("angles", "plasticity") + (("fracture",) if math.isfinite(mat.eps_b) else ()) + extra
     bottom, top = edge_nodes(X, "bottom"), edge_nodes(X, "top")

@@ -722,6 +722,31 @@ def uniaxial_supports(bottom, top, X, path):
     return setup
 
 
+def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float = 0.2,
+                    thickness: float = 1.0) -> dict:
+    """PARAMS rows for E, nu, rho, thickness, eps_y and alpha with a scene's defaults."""
+    return {
+        "E": (E, "Pa", "Young's modulus", Real(0.0, None, open_lo=True)),
+        "nu": (nu, "-", "Poisson ratio", Real(-0.99, 1 / 3)),
+        "rho": (rho, "kg/m^3", "density", Real(0.0, None, open_lo=True)),
+        "thickness": (thickness, "m", "out-of-plane thickness", Real(0.0, None, open_lo=True)),
+        "eps_y": (eps_y, "-", "bond yield strain", Real(0.0, None, open_lo=True)),
+        "alpha": (alpha, "-", "hardening slope / elastic slope", Real(0.0, 0.999)),
+    }
+
+
+def material_of(p: dict, **given):
+    """The Material of validated scene parameters ``p`` (eps_b and G_F from ``p`` unless
+    given)."""
+    from .material import Material
+    kw = {k: p[k] for k in ("E", "nu", "rho", "thickness", "eps_y", "alpha")}
+    for k in ("eps_b", "G_F"):
+        if k in p:
+            kw[k] = p[k]
+    kw.update(given)
+    return Material(**kw)
+
+
 def loading_params(strain_rate: float, damping: float = 0.5, velocity: float = 1.0) -> dict:
     """PARAMS rows for ``mode``, ``strain_rate``, ``damping``, ``velocity``."""
     return {
