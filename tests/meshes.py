@@ -4,6 +4,19 @@ import numpy as np
 from ti_swdvib.mesh import Mesh
 
 
+def tensor_cells(nx, ny):
+    """(nx x ny x 2, 3) triangles of a tensor grid of (nx+1) x (ny+1) nodes numbered row by
+    row, with alternating diagonals so the lattice is not biased."""
+    cells = []
+    for j in range(ny):
+        for i in range(nx):
+            a = j * (nx + 1) + i
+            b, d = a + 1, a + nx + 1
+            e = d + 1
+            cells += [[a, b, e], [a, e, d]] if (i + j) % 2 == 0 else [[a, b, d], [b, e, d]]
+    return np.array(cells)
+
+
 def grid(nx, ny, width, height, jitter=0.0, seed=0):
     """Structured triangles of a width x height rectangle [m], interior nodes jittered by
     ``jitter`` times the spacing (alternating diagonals so the lattice is not biased)."""
@@ -12,14 +25,7 @@ def grid(nx, ny, width, height, jitter=0.0, seed=0):
     rng = np.random.default_rng(seed)
     inner = (p[:, 0] > 0) & (p[:, 0] < width) & (p[:, 1] > 0) & (p[:, 1] < height)
     p[inner] += jitter * rng.uniform(-1, 1, (inner.sum(), 2)) * np.array([width / nx, height / ny])
-    cells = []
-    for j in range(ny):
-        for i in range(nx):
-            a = j * (nx + 1) + i
-            b, d = a + 1, a + nx + 1
-            e = d + 1
-            cells += [[a, b, e], [a, e, d]] if (i + j) % 2 == 0 else [[a, b, d], [b, e, d]]
-    return Mesh(p, np.array(cells))
+    return Mesh(p, tensor_cells(nx, ny))
 
 
 def random_cells(m, size=1e-2, seed=0):

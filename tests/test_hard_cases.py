@@ -16,7 +16,7 @@ import warnings
 import numpy as np
 import pytest
 
-from meshes import grid
+from meshes import grid, tensor_cells
 from ti_swdvib import InstabilityError, Material, PiecewiseLinear, Velocity
 from ti_swdvib.geometry import rectangle, slit_specimen
 from ti_swdvib.integrator import critical_dt
@@ -85,16 +85,7 @@ def run_to_drop(sim, group, area, chunk=200, drop=0.2, max_steps=200_000, balanc
 def tensor_grid(xs, ys) -> Mesh:
     """Triangles of the tensor grid xs x ys, alternating diagonals (as tests/meshes.grid)."""
     X, Y = np.meshgrid(xs, ys)
-    p = np.c_[X.ravel(), Y.ravel()]
-    nx = len(xs) - 1
-    cells = []
-    for j in range(len(ys) - 1):
-        for i in range(nx):
-            a = j * (nx + 1) + i
-            b, d = a + 1, a + nx + 1
-            e = d + 1
-            cells += [[a, b, e], [a, e, d]] if (i + j) % 2 == 0 else [[a, b, d], [b, e, d]]
-    return Mesh(p, np.array(cells))
+    return Mesh(np.c_[X.ravel(), Y.ravel()], tensor_cells(len(xs) - 1, len(ys) - 1))
 
 
 def signed_areas(sim) -> np.ndarray:

@@ -302,6 +302,14 @@ def _run_case(scene, params, precision="f64", dt_safety=None, probe=False):
     return run, run.summary(), wall
 
 
+def _cost(summary, wall):
+    """The cost columns of a bench row (and its energy balance error)."""
+    t = summary["timing"]
+    return dict(energy_balance_error=summary["energy_balance_error"], cells=summary["cells"],
+                steps=summary["steps"], wall_s=wall, run_s=t["run_s"],
+                cell_steps_per_s=t["cell_steps_per_s"])
+
+
 def _initiation_angles(run):
     """Initiation angle [deg from horizontal] at the two pre-crack tips (NaN: none)."""
     a = list(run.crack_probe.angles()) + [float("nan")] * 2
@@ -323,10 +331,7 @@ def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]
                    strain_rate=c["strain_rate"], dt_safety=c["dt_safety"],
                    precision=c["precision"], effects=c["effects"], reference=c["reference"],
                    peak_stress=s["peak_stress"], strain_at_peak=s["strain_at_peak"],
-                   angle_tip1=a[0], angle_tip2=a[1],
-                   energy_balance_error=s["energy_balance_error"], cells=s["cells"],
-                   steps=s["steps"], wall_s=wall, run_s=s["timing"]["run_s"],
-                   cell_steps_per_s=s["timing"]["cell_steps_per_s"])
+                   angle_tip1=a[0], angle_tip2=a[1], **_cost(s, wall))
         rows.append(row)
         if progress:
             print(f"[{i + 1}/{len(cases)}] dip {c['dip']:.0f} h {c['h'] * 1e3:.1f} mm rate "
@@ -368,9 +373,7 @@ def _patch_rows(quick, progress):
         mat = run.sim.material
         rows.append(dict(case="patch_test", h=h, precision="f64", effects="angles",
                          E_eff=E, nu_eff=nu, err_E=abs(E / mat.E_plane - 1),
-                         err_nu=abs(nu - mat.nu_plane), energy_balance_error=s["energy_balance_error"],
-                         cells=s["cells"], steps=s["steps"], wall_s=wall, run_s=s["timing"]["run_s"],
-                         cell_steps_per_s=s["timing"]["cell_steps_per_s"]))
+                         err_nu=abs(nu - mat.nu_plane), **_cost(s, wall)))
         if progress:
             print(f"patch test h {h * 1e3:.1f} mm: E err {rows[-1]['err_E']:.4f}, nu "
                   f"{nu:.4f}, {wall:.1f} s", flush=True)
@@ -391,9 +394,7 @@ def _fracture_energy_rows(quick, progress):
         ratio = e["fracture"] / (GF * lig * run.sim.material.thickness)
         rows.append(dict(case="fracture_energy", h_tip=h_tip, precision="f64", effects="full",
                          fracture_over_GF_ligament=ratio, err_fracture_energy=abs(ratio - 1),
-                         peak_load=s.get("peak_load"), energy_balance_error=s["energy_balance_error"],
-                         cells=s["cells"], steps=s["steps"], wall_s=wall, run_s=s["timing"]["run_s"],
-                         cell_steps_per_s=s["timing"]["cell_steps_per_s"]))
+                         peak_load=s.get("peak_load"), **_cost(s, wall)))
         if progress:
             print(f"bending case 2 h_tip {h_tip * 1e3:.2f} mm: fracture energy / (G_F lig) "
                   f"{ratio:.3f}, {wall:.1f} s", flush=True)
