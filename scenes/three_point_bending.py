@@ -6,8 +6,15 @@ left one also in x), with a central notch ``notch_depth`` deep cut up from the b
 top nodes within ``load_width``/2 of mid-span are pushed down at a steady rate.
 ``case=1``: no fracture energy (bonds drop at the peak, eps_f = eps_b); ``case=2``:
 G_F = 45 N/m, which needs cells below the crack-band limit (sqrt(area) < 0.58 mm, i.e. sides
-below ~0.9 mm)
-along the ligament: the ligament band is meshed with ``h_tip``.
+below ~0.9 mm) along the ligament: the ligament band is meshed with ``h_tip``.
+
+Mesh objectivity (measured, h = 5 mm): with G_F the peak load converges once ``h_tip``
+resolves the material's characteristic length l_ch = E G_F / f_t^2 ~ 0.7 mm (f_t the bond
+peak stress E (eps_y + alpha (eps_b - eps_y))): Case II peaks 195, 174, 137, 142, 128, 136 kN
+at h_tip 0.65, 0.45, 0.3, 0.2, 0.15, 0.1 mm, i.e. within +-5 % of ~135 kN from 0.3 mm down,
+while Case I (no G_F) keeps falling: 140, 130, 110 kN at 0.3, 0.2, 0.15 mm. Hence the
+default h_tip = 0.3 mm; coarser tips (0.45-0.65 mm) stay below the crack-band limit but
+overestimate the peak by 30-45 %.
 
 Columns: load [N] (reaction of the load nodes, positive), deflection [m] (their mean
 displacement, positive down); strain = deflection / span [-] and stress = nominal flexural
@@ -21,7 +28,8 @@ Parameters (name: default [unit] meaning):
     notch_depth: 0.01 [m] notch depth
     notch_width: 1e-3 [m] notch width
     h: 5e-3 [m] far-field mesh size (coarse 1e-2, middle 5e-3, fine 2.5e-3)
-    h_tip: 6e-4 [m] mesh size at the notch tip and along the ligament (case 2 needs <= ~0.7 mm)
+    h_tip: 3e-4 [m] mesh size at the notch tip and along the ligament (a mesh-objective
+        peak needs <= ~0.3 mm, see above; the crack band needs <= ~0.9 mm)
     E: 42.41e9 [Pa] Young's modulus
     nu: 0.2 [-] Poisson ratio
     rho: 2700 [kg/m^3] density
@@ -59,7 +67,7 @@ PARAMS = {
     "notch_depth": (0.01, "m", "notch depth", Real(0.0, 10.0, open_lo=True)),
     "notch_width": (1e-3, "m", "notch width", Real(0.0, 0.1, open_lo=True)),
     "h": (5e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
-    "h_tip": (6e-4, "m", "mesh size at the notch tip and along the ligament", Real(1e-5, 1.0)),
+    "h_tip": (3e-4, "m", "mesh size at the notch tip and along the ligament", Real(1e-5, 1.0)),
     **material_params(E=42.41e9, rho=2700.0, eps_y=1e-3, alpha=0.2),
     "eps_b": (2e-3, "-", "bond strain at the peak force", Real(0.0, None, open_lo=True)),
     "G_F": (45.0, "J/m^2", "fracture energy of case 2", Real(0.0, None, open_lo=True)),

@@ -163,8 +163,23 @@ def test_two_runs_bitwise_identical_with_fracture():
     assert runs[0].broken_bonds() > 0
     assert np.array_equal(runs[0].displacements, runs[1].displacements)
     assert np.array_equal(runs[0].state.alive.to_numpy(), runs[1].state.alive.to_numpy())
-    # the serial batched stepping gives the same bits as one launch per pass
-    batched = _pull_run(("angles", "plasticity", "fracture"), ROCK, serial_below=10**9)
-    assert np.array_equal(runs[0].displacements, batched.displacements)
     e = runs[0].energies()
     assert e["fracture"] > 0 and e["plastic"] > 0
+
+
+@pytest.mark.parametrize("math_mode", ["fast", "exact"])
+def test_serial_batches_equal_parallel_launches(math_mode, request):
+    """The serial batched stepping (small meshes) and the parallel launches compute the same
+    steps: bit for bit with exact math; with fast-math (the default) LLVM contracts the
+    fused gather-kick of the parallel path its own way, so to round-off."""
+    if math_mode == "exact":
+        request.getfixturevalue("exact_math")
+    eff = ("angles", "plasticity", "fracture")
+    par = _pull_run(eff, ROCK, serial_below=0)
+    ser = _pull_run(eff, ROCK, serial_below=10**9)
+    assert par.broken_bonds() == ser.broken_bonds() > 0
+    if math_mode == "exact":
+        assert np.array_equal(par.displacements, ser.displacements)
+    else:
+        scale = np.abs(par.displacements).max()
+        assert np.abs(par.displacements - ser.displacements).max() < 1e-9 * scale

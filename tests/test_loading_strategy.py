@@ -19,15 +19,14 @@ def test_rock_tension_default_rate_is_quasi_static():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="measured: Case II differs 12.1 % (195.3 vs 174.2 kN), Case I 19.1 % "
-                          "(194.6 vs 163.4 kN) between h_tip 0.65 and 0.45 mm: above the 10 % goal",
-                   strict=False)
 def test_three_point_bending_mesh_objectivity():
-    """Case II peak load within 10 % between two meshes; Case I differs more."""
-    meshes = [dict(h=10e-3, h_tip=0.65e-3), dict(h=5e-3, h_tip=0.45e-3)]
+    """Case II peak load within 10 % between h_tip 0.3 and 0.15 mm; Case I differs more.
+    Measured: Case II 137.5 vs 127.8 kN (7.6 %), Case I 140.4 vs 109.6 kN (28 %); 3199 and
+    5497 cells, ~3 min for the four runs."""
+    meshes = [dict(h=5e-3, h_tip=0.3e-3), dict(h=5e-3, h_tip=0.15e-3)]
     p = {c: [peak("three_point_bending", case=c, drop=0.7, **m)["peak_load"] for m in meshes]
          for c in (1, 2)}
     d = {c: abs(p[c][0] / p[c][1] - 1) for c in p}
     print(p, d)
-    assert d[2] < 0.10
-    assert d[1] > d[2]
+    assert d[2] < 0.10, (p, d)
+    assert d[1] > d[2] and d[1] > 0.10, (p, d)

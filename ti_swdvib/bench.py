@@ -244,11 +244,14 @@ def _plot_speed(path, rows):
 # ----------------------------------------------------------------- accuracy vs cost
 #: mesh levels of rock_tension: (h, h_tip) [m]
 H_LEVELS = ((4e-3, 1.5e-3), (3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4))
+#: tip sizes [m] tried at the default far-field h (the tip knob apart from the bulk mesh)
+TIP_LEVELS = (5e-4, 3.5e-4)
 RATES = (0.4, 0.1, 0.05)           # quasi-static strain rates [1/s]
 DT_SAFETY = (0.9, 0.5)
 #: the --quick grid: coarse meshes and fast loading, to check the machinery in a minute
 QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3))
 QUICK_RATES = (0.8, 0.4)
+QUICK_TIPS = (1.5e-3,)
 
 
 def accuracy_cases(quick: bool = False) -> list[dict]:
@@ -267,6 +270,7 @@ def accuracy_cases(quick: bool = False) -> list[dict]:
                    reference=True)
         grid = [ref, dict(base)]
         grid += [dict(base, level=i) for i in range(len(levels)) if i != base["level"]]
+        grid += [dict(base, h_tip=t) for t in (QUICK_TIPS if quick else TIP_LEVELS)]
         grid += [dict(base, strain_rate=r) for r in rates if r != base["strain_rate"]]
         grid += [dict(base, dt_safety=d) for d in dts if d != base["dt_safety"]]
         grid += [dict(base, precision="f32")]
@@ -278,6 +282,7 @@ def accuracy_cases(quick: bool = False) -> list[dict]:
                 continue
             seen.add(key)
             h, h_tip = levels[g["level"]]
+            h_tip = g.get("h_tip", h_tip)
             cases.append(dict(g, dip=dip, h=h, h_tip=h_tip, reference=g.get("reference", False)))
     return cases
 
@@ -334,12 +339,14 @@ def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]
                    angle_tip1=a[0], angle_tip2=a[1], **_cost(s, wall))
         rows.append(row)
         if progress:
-            print(f"[{i + 1}/{len(cases)}] dip {c['dip']:.0f} h {c['h'] * 1e3:.1f} mm rate "
+            print(f"[{i + 1}/{len(cases)}] dip {c['dip']:.0f} h {c['h'] * 1e3:.1f} mm h_tip "
+                  f"{c['h_tip'] * 1e3:.2f} mm rate "
                   f"{c['strain_rate']} dt {c['dt_safety']} {c['precision']} {c['effects']}: "
                   f"peak {s['peak_stress'] / 1e6:.4f} MPa, {wall:.1f} s", flush=True)
         del run
     _errors_against_reference(rows)
     rows += _patch_rows(quick, progress)
+    rows += _strength_rows(quick, progress)
     rows += _fracture_energy_rows(quick, progress)
     _write_csv(os.path.join(out, "accuracy_cost.csv"), rows)
     _plot_accuracy(os.path.join(out, "accuracy_cost.png"), rows)
@@ -357,6 +364,11 @@ def _errors_against_reference(rows):
             da = [abs(r[k] - ref[k]) for k in ("angle_tip1", "angle_tip2")
                   if np.isfinite(r[k]) and np.isfinite(ref[k])]
             r["err_angle_deg"] = max(da) if da else float("nan")
+            # against theory: the LEFM maximum-tangential-stress kink of the slit
+            from .probes import mts_angle
+            mts = mts_angle(dip)["horizontal"]
+            dm = [abs(r[k] - mts) for k in ("angle_tip1", "angle_tip2") if np.isfinite(r[k])]
+            r["err_angle_mts_deg"] = max(dm) if dm else float("nan")
 
 
 def _patch_rows(quick, progress):
@@ -380,10 +392,27 @@ def _patch_rows(quick, progress):
     return rows
 
 
+def _strength_rows(quick, progress):
+    """Uniaxial tensile strength of the rock_tension material (no pre-crack) at each mesh
+    level: the bulk strength the far-field mesh gives, apart from any crack."""
+    rows = []
+    levels = QUICK_LEVELS if quick else H_LEVELS
+    for h, _ in levels:
+        run, s, wall = _run_case("uniaxial_tension", dict(
+            h=h, E=5.17e9, eps_y=5.1e-4, eps_b=8.67e-4, alpha=0.2, G_F=20.0, strain_max=1e-2))
+        rows.append(dict(case="bulk_strength", h=h, precision="f64", effects="full",
+                         peak_stress=s["peak_stress"], strain_at_peak=s["strain_at_peak"],
+                         **_cost(s, wall)))
+        if progress:
+            print(f"bulk strength h {h * 1e3:.1f} mm: {s['peak_stress'] / 1e6:.3f} MPa at strain "
+                  f"{s['strain_at_peak']:.3g}, {wall:.1f} s", flush=True)
+    return rows
+
+
 def _fracture_energy_rows(quick, progress):
     """Dissipated fracture energy of three-point bending (Case II) against G_F x ligament."""
     rows = []
-    tips = (1.5e-3,) if quick else (8e-4, 6e-4, 4.5e-4)
+    tips = (1.5e-3,) if quick else (4.5e-4, 3e-4, 1.5e-4)
     for h_tip in tips:
         extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
         run, s, wall = _run_case("three_point_bending", dict(case=2, h_tip=h_tip, **extra))
@@ -414,6 +443,7 @@ def _pareto(points):
 
 ERROR_MEASURES = (("err_peak_stress", "peak stress"), ("err_strain_at_peak", "strain at peak"),
                   ("err_angle_deg", "initiation angle [deg]"),
+                  ("err_angle_mts_deg", "initiation angle vs LEFM MTS [deg]"),
                   ("energy_balance_error", "energy balance"), ("err_E", "patch test E"),
                   ("err_nu", "patch test nu"), ("err_fracture_energy", "fracture energy vs G_F"))
 
@@ -463,13 +493,17 @@ def _plot_accuracy(path, rows):
     os.replace(tmp, path)
 
 
+#: peak-stress error allowed for each recommended setting
+RECOMMEND_TOLERANCES = (("quick look", 0.15), ("paper-quality", 0.01), ("converged", 0.002))
+
+
 def recommend(rows, dip=90.0):
-    """The cheapest rock_tension settings whose peak-stress error is below 5 % (quick
+    """The cheapest rock_tension settings whose peak-stress error is below 15 % (quick
     look), 1 % (paper-quality) and 0.2 % (converged), by wall time."""
     group = [r for r in rows if r.get("case") == "rock_tension" and r.get("dip") == dip
              and not r.get("reference")]
     out = {}
-    for label, tol in (("quick look", 0.05), ("paper-quality", 0.01), ("converged", 0.002)):
+    for label, tol in RECOMMEND_TOLERANCES:
         ok = [r for r in group if r["err_peak_stress"] <= tol and r["energy_balance_error"] < 0.02]
         out[label] = min(ok, key=lambda r: r["wall_s"]) if ok else None
     return out
@@ -481,17 +515,45 @@ def _fmt(v, spec=".3g"):
     return str(v)
 
 
+CONVERGENCE_NOTE = """\
+The loading rate, the time step, f32 and the damping move the peak by about 1 % or less,
+and refining only the pre-crack tips at the default far-field h moves it by a few per
+cent: those knobs converge. The far-field mesh size h does not: the peak stress of
+rock_tension rises as h falls, and so does the strength of the same material in plain
+uniaxial tension (bulk strength table). The crack band of Eq. (7) scales eps_f with
+1/h so that a *localised* crack dissipates G_F per unit length (the bending rows: 1.0-1.2
+G_F x ligament, more where the finest mesh lets the crack roughen), but with G_F = 20 N/m the material's characteristic length
+E G_F / f_t^2 ~ 11 mm is many cells wide, eps_f reaches 10-30 eps_b, and bonds past the
+peak soften so slowly that the lattice keeps hardening in the other bond directions
+before a band localises: the macroscopic strength then depends on h. Read the mesh
+errors as the size of that dependence, not as a discretisation error that vanishes; in
+this model h is part of the calibration (calibrate eps_b at the h you run), as with other
+lattice models. The bending scene, whose characteristic length is ~0.7 mm, does converge
+once h_tip <= 0.3 mm (scenes/three_point_bending.py)."""
+
+
+def _table(rows, case, header, cells):
+    """Markdown lines of the rows of one case: header columns + cells(row), then cost."""
+    head = list(header) + ["cells", "wall [s]"]
+    out = ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        if r.get("case") == case:
+            out.append("| " + " | ".join(list(cells(r)) + [str(r["cells"]), f"{r['wall_s']:.1f}"]) + " |")
+    return out
+
+
 def _report(rows, quick):
     lines = ["# Accuracy vs cost", "",
              f"Machine: {platform.platform()}, {os.cpu_count()} CPUs"
              f"{' (quick grid)' if quick else ''}. Errors of rock_tension are relative to the "
              "most accurate run of the grid (finest mesh, slowest loading, smallest step, "
-             "f64; marked ref); the patch test is against the input E and nu, the fracture "
+             "f64; marked ref), the initiation angle also to the LEFM maximum-tangential-stress "
+             "kink of the slit; the patch test is against the input E and nu, the fracture "
              "energy against G_F x ligament.", "",
              "![accuracy vs cost](accuracy_cost.png)", "",
              "| dip | h / h_tip [mm] | strain rate [1/s] | dt safety | precision | effects | "
-             "peak [MPa] | err peak | err strain | err angle [deg] | balance | cells | steps | "
-             "wall [s] |", "|" + "---|" * 14]
+             "peak [MPa] | err peak | err strain | err angle [deg] | angle vs MTS [deg] | "
+             "balance | cells | steps | wall [s] |", "|" + "---|" * 15]
     for r in rows:
         if r.get("case") != "rock_tension":
             continue
@@ -500,20 +562,27 @@ def _report(rows, quick):
             f"| {r['dt_safety']} | {r['precision']} | {r['effects']}{' (ref)' if r['reference'] else ''} "
             f"| {r['peak_stress'] / 1e6:.4f} | {_fmt(r['err_peak_stress'])} | "
             f"{_fmt(r['err_strain_at_peak'])} | {_fmt(r['err_angle_deg'], '.2f')} | "
+            f"{_fmt(r['err_angle_mts_deg'], '.1f')} | "
             f"{_fmt(r['energy_balance_error'], '.2g')} | {r['cells']} | {r['steps']} | "
             f"{r['wall_s']:.1f} |")
-    lines += ["", "| patch test h [mm] | E error | nu | nu error | cells | wall [s] |", "|---|---|---|---|---|---|"]
-    for r in rows:
-        if r.get("case") == "patch_test":
-            lines.append(f"| {r['h'] * 1e3:.1f} | {r['err_E']:.4f} | {r['nu_eff']:.4f} | "
-                         f"{r['err_nu']:.4f} | {r['cells']} | {r['wall_s']:.1f} |")
-    lines += ["", "| bending Case II h_tip [mm] | fracture energy / (G_F x ligament) | peak load [kN] "
-              "| cells | wall [s] |", "|---|---|---|---|---|"]
-    for r in rows:
-        if r.get("case") == "fracture_energy":
-            lines.append(f"| {r['h_tip'] * 1e3:.2f} | {r['fracture_over_GF_ligament']:.3f} | "
-                         f"{_fmt((r['peak_load'] or float('nan')) / 1e3, '.1f')} | {r['cells']} | {r['wall_s']:.1f} |")
-    lines += ["", "## Recommended settings (rock_tension, by peak-stress error)", ""]
+    lines += _table(rows, "patch_test", ("patch test h [mm]", "E error", "nu", "nu error"),
+                    lambda r: (f"{r['h'] * 1e3:.1f}", f"{r['err_E']:.4f}", f"{r['nu_eff']:.4f}",
+                               f"{r['err_nu']:.4f}"))
+    lines += _table(rows, "bulk_strength",
+                    ("bulk strength h [mm] (uniaxial_tension, rock_tension material, no crack)",
+                     "peak [MPa]", "strain at peak"),
+                    lambda r: (f"{r['h'] * 1e3:.1f}", f"{r['peak_stress'] / 1e6:.3f}",
+                               f"{r['strain_at_peak']:.3g}"))
+    lines += _table(rows, "fracture_energy",
+                    ("bending Case II h_tip [mm]", "fracture energy / (G_F x ligament)",
+                     "peak load [kN]"),
+                    lambda r: (f"{r['h_tip'] * 1e3:.2f}", f"{r['fracture_over_GF_ligament']:.3f}",
+                               _fmt((r['peak_load'] or float('nan')) / 1e3, '.1f')))
+    tols = ", ".join(f"{label} {tol:.1%}" for label, tol in RECOMMEND_TOLERANCES)
+    lines += ["", "## What converges and what does not", "", CONVERGENCE_NOTE, "",
+              "## Recommended settings (rock_tension, by peak-stress error)", "",
+              f"The cheapest run of the grid within each peak-stress error of the reference "
+              f"({tols}) and an energy balance error below 2 %.", ""]
     for dip in sorted({r["dip"] for r in rows if r.get("case") == "rock_tension"}):
         for label, r in recommend(rows, dip).items():
             if r is None:

@@ -575,7 +575,11 @@ class SceneRun:
         if sc.peak != "stress":
             out[f"peak_{sc.peak}"] = pk.get(sc.peak)
         if sc.finish is not None and self.status == "complete":
-            out.update(sc.finish(self))
+            # finish may be costly (the plate relaxes a second lattice): once per state
+            key = (sim.n_steps, self.status)
+            if getattr(self, "_finished", (None, None))[0] != key:
+                self._finished = (key, sc.finish(self))
+            out.update(self._finished[1])
         return out
 
     def write(self, out_dir, pictures=True) -> _FsPath:

@@ -90,9 +90,13 @@ class Simulation:
                                 self.real, assembly)
         self.integrator = Verlet(self.topo, self.model, self.state, self.forces,
                                  self.effects.damping, self.real)
-        # small meshes step in serial batches: one launch per batch instead of three per step
-        self.batched = len(self.cells) <= serial_below if serial_below is not None \
-            else len(self.cells) <= SERIAL_BELOW
+        # small meshes (or any mesh on one CPU thread) step in serial batches: one launch
+        # per batch instead of two per step; never on a GPU
+        if serial_below is not None:
+            self.batched = len(self.cells) <= serial_below
+        else:
+            self.batched = runtime.batches_small_meshes() and (
+                len(self.cells) <= SERIAL_BELOW or runtime.serial_is_faster())
         self.time = 0.0
         self.n_steps = 0
         self.groups: list[dict] = []
@@ -193,10 +197,13 @@ class Simulation:
             if self.batched:
                 integ.steps_serial(todo, dt, c)
             else:
-                for s in range(todo):
-                    integ.kick_drift(dt, c, s)
+                # two launches a step: the gather of one step is fused with the next kick
+                integ.kick_drift(dt, c, 0)
+                for s in range(1, todo):
                     forces.cell_pass(True)
-                    forces.gather(dt, True)
+                    integ.gather_kick(dt, c, s)
+                forces.cell_pass(True)
+                forces.gather(dt, True)
             self.n_steps += todo
             self.time = self.n_steps * dt
             done += todo

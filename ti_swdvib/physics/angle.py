@@ -15,10 +15,41 @@ def wrap_angle(d):
     return d
 
 
+#: |y| / x below which small_atan2 uses its series: the first term left out,
+#: t^15 / 15, is below 1e-18 t there, under f64 rounding
+SERIES_LIMIT = 0.0625
+
+
 @ti.func
-def corner_delta(a, b, theta0):
-    """theta - theta0 wrapped to (-pi, pi], theta = atan2(a x b, a . b) [rad]."""
-    return wrap_angle(ti.atan2(a[0] * b[1] - a[1] * b[0], a.dot(b)) - theta0)
+def small_atan2(y, x):
+    """atan2(y, x) [rad], by an odd Taylor series when the angle is small (|y| <= x / 16):
+    corner changes and edge rotations of a lattice under load are almost always small,
+    and the series costs a division and a few multiply-adds where atan2 is a library
+    call. Exact to rounding (f64 and f32) in either branch."""
+    r = 0.0 * y
+    if x > 0.0 and ti.abs(y) <= SERIES_LIMIT * x:
+        t = y / x
+        t2 = t * t
+        p = 1.0 / 13.0
+        p = ((((((p * t2 - 1.0 / 11.0) * t2 + 1.0 / 9.0) * t2 - 1.0 / 7.0) * t2 + 1.0 / 5.0)
+              * t2 - 1.0 / 3.0) * t2 + 1.0)
+        r = t * p
+    else:
+        r = ti.atan2(y, x)
+    return r
+
+
+@ti.func
+def corner_delta(a, b, a0, b0):
+    """theta - theta0 [rad] in (-pi, pi] of a corner with current edges a, b and reference
+    edges a0, b0: the angle of the rotation taking the reference corner to the current
+    one, atan2 of (a x b)(a0 . b0) - (a . b)(a0 x b0) over (a . b)(a0 . b0) + (a x b)(a0 x b0),
+    so it needs no stored theta0 and no wrapping."""
+    cr = a[0] * b[1] - a[1] * b[0]
+    dt = a.dot(b)
+    cr0 = a0[0] * b0[1] - a0[1] * b0[0]
+    dt0 = a0.dot(b0)
+    return small_atan2(cr * dt0 - dt * cr0, dt * dt0 + cr * cr0)
 
 
 @ti.func
@@ -26,16 +57,17 @@ def edge_rotation(D, du):
     """Rotation [rad] of an edge from its reference vector D to D + du, atan2(D x du,
     D.D + D.du): it takes no difference of nearly equal angles, so f32 resolves the
     rotation to its own relative precision (corner changes are differences of these)."""
-    return ti.atan2(D[0] * du[1] - D[1] * du[0], D.dot(D) + D.dot(du))
+    return small_atan2(D[0] * du[1] - D[1] * du[0], D.dot(D) + D.dot(du))
 
 
 @ti.func
-def corner_forces(a, b, torque):
-    """Forces on the far ends J (of a) and K (of b) of a corner carrying lambda dtheta.
+def corner_forces(a, b, torque, inv_a2, inv_b2):
+    """Forces on the far ends J (of a) and K (of b) of a corner carrying lambda dtheta;
+    inv_a2 = 1/|a|^2 and inv_b2 = 1/|b|^2 [1/m^2] come from the cell's bond lengths.
 
     d theta/d x_J = (a_y, -a_x)/|a|^2, d theta/d x_K = (-b_y, b_x)/|b|^2; the corner
     node I takes minus their sum.
     """
-    fJ = -torque / a.dot(a) * ti.Vector([a[1], -a[0]])
-    fK = -torque / b.dot(b) * ti.Vector([-b[1], b[0]])
+    fJ = (-torque * inv_a2) * ti.Vector([a[1], -a[0]])
+    fK = (-torque * inv_b2) * ti.Vector([-b[1], b[0]])
     return fJ, fK

@@ -76,7 +76,6 @@ class ForcePass:
                 eps[e] = (l[e] - l0[e]) / l0[e]
         dth = ti.Vector.zero(self.real, self.NC)
         if ti.static(self.angles):
-            th0 = self.theta0[c]
             if ti.static(precise):
                 for ci in ti.static(range(self.NC)):
                     ba, bb = ti.static(self.corner_bonds[ci])  # edges I->J and K->I
@@ -84,14 +83,16 @@ class ForcePass:
             else:
                 for ci in ti.static(range(self.NC)):
                     I, J, K = ti.static(self.corner_nodes[ci])
+                    a, b = x[J, :] - x[I, :], x[K, :] - x[I, :]
+                    a0, b0 = Xr[J, :] - Xr[I, :], Xr[K, :] - Xr[I, :]
                     if ti.static(self.dim == 2 and ci == 2):
                         # a triangle that keeps its orientation keeps its angle sum (pi)
                         if x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0] > 0.0:
                             dth[ci] = -(dth[0] + dth[1])
                         else:
-                            dth[ci] = corner_delta(x[J, :] - x[I, :], x[K, :] - x[I, :], th0[ci])
+                            dth[ci] = corner_delta(a, b, a0, b0)
                     else:
-                        dth[ci] = corner_delta(x[J, :] - x[I, :], x[K, :] - x[I, :], th0[ci])
+                        dth[ci] = corner_delta(a, b, a0, b0)
         return x, l, eps, dth
 
     @ti.func
@@ -103,33 +104,42 @@ class ForcePass:
         l0, k = self.l0[c], self.k[c]
         ef, ep = self._bond_state(c)
         alive = self.alive[c]
+        alive_in = alive
+        plastic_step = False
+        inv_l = ti.Vector.zero(self.real, self.NB)
         for e in ti.static(range(self.NB)):
             i, j = ti.static(self.bond_nodes[e])
             d = x[j, :] - x[i, :]
+            inv_l[e] = 1.0 / l[e]
             g, ep_e, al = bond_update(eps[e], ep[e], (alive >> e) & 1 == 1, ef[e], self.eps_y,
                                       self.eps_b, self.alpha, self.plasticity, self.fracture,
                                       update)
+            if ti.static(update and (self.plasticity or self.fracture)):
+                if ep_e != ep[e]:
+                    plastic_step = True
             ep[e] = ep_e
             if not al:
                 alive &= ~(1 << e)
-            F = (k[e] * l0[e] * g / l[e]) * d
+            F = (k[e] * l0[e] * g * inv_l[e]) * d
             fs[j, :] -= F
             fs[i, :] += F
         released = 0.0
         if ti.static(self.angles):
             lam = self.lam[c]
-            th0 = self.theta0[c]
+            th0 = ti.Vector.zero(self.real, self.NC)
+            if ti.static(self.fracture and update):
+                th0 = self.theta0[c]
             for ci in ti.static(range(self.NC)):
                 I, J, K = ti.static(self.corner_nodes[ci])
+                ba, bb = ti.static(self.corner_bonds[ci])  # edges I->J (a) and K->I (b)
                 a = x[J, :] - x[I, :]
                 b = x[K, :] - x[I, :]
                 dth = dths[ci]
                 bit = ti.static(1 << (self.NB + ci))
                 on = (alive & bit) != 0
                 if ti.static(self.fracture and update):
-                    b1, b2 = ti.static(self.corner_bonds[ci])
                     if on:
-                        ok = ((alive >> b1) & 1 == 1) and ((alive >> b2) & 1 == 1) and \
+                        ok = ((alive >> ba) & 1 == 1) and ((alive >> bb) & 1 == 1) and \
                             ti.abs(dth) <= self.eps_theta * th0[ci]
                         if not ok:
                             released += 0.5 * lam * dth * dth
@@ -138,14 +148,18 @@ class ForcePass:
                 torque = lam * dth
                 if not on:
                     torque = 0.0
-                fJ, fK = corner_forces(a, b, torque)
+                fJ, fK = corner_forces(a, b, torque, inv_l[ba] * inv_l[ba], inv_l[bb] * inv_l[bb])
                 fs[J, :] += fJ
                 fs[K, :] += fK
                 fs[I, :] -= fJ + fK
+        # stores only where the state changed: most cells of a run are elastic and intact,
+        # so the pass writes little besides the force slots
         if ti.static(update and (self.plasticity or self.fracture)):
-            self.eps_p[c] = ep
+            if plastic_step:
+                self.eps_p[c] = ep
         if ti.static(update and self.fracture):
-            self.alive[c] = alive
+            if alive != alive_in:
+                self.alive[c] = alive
             if ti.static(self.angles and self.fracture):
                 if released != 0.0:
                     self.released[c] += ti.cast(released, ti.f64)
