@@ -184,11 +184,25 @@ def speed(out: str, quick: bool = False, arch: str = "cpu", sizes=None, precisio
                           flush=True)
                 del sim
     _write_csv(os.path.join(out, "speed.csv"), rows)
-    meta = dict(machine=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
+    import taichi as ti
+    meta = dict(machine=platform.platform(), processor=_cpu_model(), cpus=os.cpu_count(),
+                cpu_threads=ti.lang.impl.current_cfg().cpu_max_num_threads,
                 arch=arch, bandwidth_GBps={k: v / 1e9 for k, v in bw.items()})
     _atomic_text(os.path.join(out, "speed.json"), json.dumps(dict(meta=meta, rows=rows), indent=2))
     _plot_speed(os.path.join(out, "speed.png"), rows)
     return rows
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo on Linux; platform.processor() elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def _atomic_text(path, text):
@@ -544,7 +558,7 @@ def _table(rows, case, header, cells):
 
 def _report(rows, quick):
     lines = ["# Accuracy vs cost", "",
-             f"Machine: {platform.platform()}, {os.cpu_count()} CPUs"
+             f"Machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs"
              f"{' (quick grid)' if quick else ''}. Errors of rock_tension are relative to the "
              "most accurate run of the grid (finest mesh, slowest loading, smallest step, "
              "f64; marked ref), the initiation angle also to the LEFM maximum-tangential-stress "

@@ -17,8 +17,10 @@ from .errors import InputError, InstabilityError
 from .loading import Hold, Path, select_nodes
 from .material import Material, calibrate
 
-#: meshes with at most this many cells step in serial batches (launch overhead dominates)
-SERIAL_BELOW = 4000
+#: meshes with at most this many cells step in serial batches (launch overhead dominates).
+#: Measured, f64 full, 2-core Xeon, parallel vs serial cell-steps/s: 3.8k cells 1.06e7 vs
+#: 2.16e7, 8.4k 1.56e7 vs 1.99e7, 14k 2.14e7 vs 2.26e7, 23k 2.55e7 vs 2.22e7
+SERIAL_BELOW = 10000
 
 ENERGY_KEYS = ("kinetic", "stored", "plastic", "fracture", "damping", "external", "balance_error")
 
