@@ -47,9 +47,10 @@ class ForcePass:
         Reference and displacement differences are taken apart. In f32 the strain is
         (2 D.du + du.du) / (l0 (l + l0)) and each corner change the difference of two
         edge rotations, so both keep the relative precision of the displacements instead
-        of cancelling in (l - l0) and (theta - theta0). f64 uses the direct forms, with the
-        third corner change of a triangle that keeps its orientation from the angle sum
-        (one atan2 less).
+        of cancelling in (l - l0) and (theta - theta0). f64 uses (l - l0) / l0 and each
+        corner change as the rotation from the reference to the current corner
+        (angle.corner_delta), with the third corner change of a triangle that keeps its
+        orientation from the angle sum (one atan2 less).
         """
         X0, u0 = self.X[nid[0]], self.u[nid[0]]
         Xr = ti.Matrix.zero(self.real, self.NV, self.dim)
