@@ -183,3 +183,15 @@ def test_serial_batches_equal_parallel_launches(math_mode, request):
     else:
         scale = np.abs(par.displacements).max()
         assert np.abs(par.displacements - ser.displacements).max() < 1e-9 * scale
+
+
+@pytest.mark.parametrize("threads, batched", [("1", True), ("2", False)])
+def test_one_thread_runtime_batches_any_mesh(threads, batched, monkeypatch):
+    """Above SERIAL_BELOW cells a two-thread CPU runtime launches per pass, a one-thread
+    runtime still steps in serial batches (it gains nothing from parallel launches)."""
+    from ti_swdvib.simulation import SERIAL_BELOW
+    monkeypatch.setenv("TI_SWDVIB_THREADS", threads)
+    mesh = grid(80, 70, 0.08, 0.07)
+    assert len(mesh.cells) > SERIAL_BELOW
+    sim = Simulation(mesh, ROCK, effects=("angles",))
+    assert sim.batched is batched

@@ -409,11 +409,14 @@ def _patch_rows(quick, progress):
 def _strength_rows(quick, progress):
     """Uniaxial tensile strength of the rock_tension material (no pre-crack) at each mesh
     level: the bulk strength the far-field mesh gives, apart from any crack."""
+    from .scene import scene_module
+
+    rock = scene_module("rock_tension").PARAMS
+    material = {k: rock[k][0] for k in ("E", "nu", "rho", "thickness", "eps_y", "eps_b", "alpha", "G_F")}
     rows = []
     levels = QUICK_LEVELS if quick else H_LEVELS
     for h, _ in levels:
-        run, s, wall = _run_case("uniaxial_tension", dict(
-            h=h, E=5.17e9, eps_y=5.1e-4, eps_b=8.67e-4, alpha=0.2, G_F=20.0, strain_max=1e-2))
+        run, s, wall = _run_case("uniaxial_tension", dict(h=h, strain_max=1e-2, **material))
         rows.append(dict(case="bulk_strength", h=h, precision="f64", effects="full",
                          peak_stress=s["peak_stress"], strain_at_peak=s["strain_at_peak"],
                          **_cost(s, wall)))

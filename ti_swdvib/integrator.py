@@ -71,8 +71,9 @@ class Verlet:
         """The end of one step and the start of the next in one launch: each node gathers
         its force (and the work of the step just taken), then kicks and drifts with it.
         Node by node this is the same arithmetic as gather then kick_drift: bitwise so with
-        exact math; under fast-math LLVM may contract the fused body differently (round-off,
-        measured ~1e-16 relative per step), 7-27 % faster than two launches."""
+        exact math; under fast-math LLVM may contract the fused body differently (measured:
+        velocities 1 ulp apart after two steps, displacements 6.9e-12 relative after 2000
+        steps with fracture). 7-27 % faster than two launches."""
         for i in range(self.n_nodes):
             self.forces.gather_node(i, dt, True)
             self.kick_node(i, dt, c, s)

@@ -64,18 +64,12 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
     return _current["epoch"]
 
 
-def serial_is_faster() -> bool:
-    """Whether the current runtime steps faster in serial batches whatever the mesh size:
-    a CPU runtime with one thread gains nothing from parallel launches, only their
-    overhead. (A GPU runtime never batches: one GPU thread is slower than a core.)"""
+def cpu_threads() -> int | None:
+    """Threads of the current CPU runtime (None when the runtime is not on the CPU)."""
     key = _current["key"]
-    return bool(key) and key[0] == "cpu" and (key[2] or os.cpu_count() or 1) == 1
-
-
-def batches_small_meshes() -> bool:
-    """Whether small meshes step in serial batches: on CPU runtimes only."""
-    key = _current["key"]
-    return bool(key) and key[0] == "cpu"
+    if not key or key[0] != "cpu":
+        return None
+    return key[2] or os.cpu_count() or 1
 
 
 def epoch() -> int:

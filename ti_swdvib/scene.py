@@ -338,6 +338,7 @@ class SceneRun:
         self.checkpoint_dir = None
         self.checkpoint_every = 0
         self._last_checkpoint = 0
+        self._finished = (None, {})  # (n_steps, fields) of the scene's finish hook
         self._sample_row()
         self.timing["compile_s"] = _time.perf_counter() - t0
         # sampling: about scene.rows history rows over the expected duration
@@ -576,9 +577,8 @@ class SceneRun:
             out[f"peak_{sc.peak}"] = pk.get(sc.peak)
         if sc.finish is not None and self.status == "complete":
             # finish may be costly (the plate relaxes a second lattice): once per state
-            key = (sim.n_steps, self.status)
-            if getattr(self, "_finished", (None, None))[0] != key:
-                self._finished = (key, sc.finish(self))
+            if self._finished[0] != sim.n_steps:
+                self._finished = (sim.n_steps, sc.finish(self))
             out.update(self._finished[1])
         return out
 

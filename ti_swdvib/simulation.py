@@ -94,11 +94,12 @@ class Simulation:
                                  self.effects.damping, self.real)
         # small meshes (or any mesh on one CPU thread) step in serial batches: one launch
         # per batch instead of two per step; never on a GPU
+        threads = runtime.cpu_threads()  # None on a GPU: one GPU thread is slower than a core
         if serial_below is not None:
             self.batched = len(self.cells) <= serial_below
         else:
-            self.batched = runtime.batches_small_meshes() and (
-                len(self.cells) <= SERIAL_BELOW or runtime.serial_is_faster())
+            # one CPU thread gains nothing from parallel launches, only their overhead
+            self.batched = threads is not None and (len(self.cells) <= SERIAL_BELOW or threads == 1)
         self.time = 0.0
         self.n_steps = 0
         self.groups: list[dict] = []
