@@ -26,6 +26,11 @@ Parameters (name: default [unit] meaning):
     eps_y: 5.1e-4 [-] bond yield strain
     eps_b: 8.67e-4 [-] bond strain at the peak force
     alpha: 0.2 [-] hardening slope / elastic slope
+    plane: stress [-] plane stress or plane strain
+    f_t: None [Pa] lab tensile strength: eps_y and eps_b are scaled (ratio kept) so the lattice has it at any h
+    regularization: cell [-] cell (a cell softens as a whole past its peak; mesh-objective) or paper (Eq. 7 per bond)
+    eps_theta: None [-] corner-angle strain at which a corner fails, fraction of its angle (None: never on its own)
+    gamma_N: 0.33 [-] gamma/N of Eq. 7 (regularization paper)
     G_F: 20 [J/m^2] fracture energy (None: Case I)
     mode: quasi-static [-] quasi-static or dynamic
     strain_rate: 0.1 [1/s] quasi-static strain rate (peak after about 100 wave transits)
@@ -86,7 +91,8 @@ def build(**params) -> Scene:
     return Scene(name="rock_tension", params=p, mesh=mesh, material=mat,
                  effects=("angles", "plasticity", "fracture") + extra, damping=c, setup=setup,
                  measure=measure, stop=stop, loading=loading,
-                 expected_time=expected_time(path, 0.6e-3 * H),
+                 expected_time=expected_time(path, 0.45e-3 * H),
+                 end_progress=min(1.0, 0.45e-3 / p["strain_max"]),
                  description="rock tension with a pre-crack (Figs. 8-9)")
 
 

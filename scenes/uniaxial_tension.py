@@ -19,6 +19,11 @@ Parameters (name: default [unit] meaning):
     eps_y: 1e-3 [-] bond yield strain
     eps_b: 3e-3 [-] bond strain at the peak force
     alpha: 0.2 [-] hardening slope / elastic slope
+    plane: stress [-] plane stress or plane strain
+    f_t: None [Pa] lab tensile strength: eps_y and eps_b are scaled (ratio kept) so the lattice has it at any h
+    regularization: cell [-] cell (a cell softens as a whole past its peak; mesh-objective) or paper (Eq. 7 per bond)
+    eps_theta: None [-] corner-angle strain at which a corner fails, fraction of its angle (None: never on its own)
+    gamma_N: 0.33 [-] gamma/N of Eq. 7 (regularization paper)
     G_F: None [J/m^2] fracture energy (None: Case I, bonds drop at the peak)
     mode: quasi-static [-] quasi-static or dynamic
     strain_rate: 0.3 [1/s] quasi-static strain rate (2e-3 strain in about 120 wave transits)

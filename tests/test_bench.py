@@ -21,15 +21,23 @@ def test_bench_speed_quick_writes_its_files(tmp_path):
 @pytest.mark.slow
 def test_bench_accuracy_quick_writes_its_files(tmp_path):
     assert main(["bench", "accuracy", "--quick", "--out", str(tmp_path)]) == 0
-    rows = list(csv.DictReader(open(tmp_path / "accuracy_cost.csv")))
-    cases = {r["case"] for r in rows}
-    assert cases == {"rock_tension", "patch_test", "bulk_strength", "fracture_energy"}
-    assert all(float(r["peak_stress"]) > 0 for r in rows if r["case"] == "bulk_strength")
-    ref = [r for r in rows if r["reference"] == "True"]
-    assert len(ref) == 1 and float(ref[0]["err_peak_stress"]) == 0.0
-    others = [r for r in rows if r["case"] == "rock_tension" and r["reference"] == "False"]
-    assert all(float(r["err_peak_stress"]) > 0 for r in others)
+    rows = list(csv.DictReader(open(tmp_path / "accuracy.csv")))
+    assert {r["case"] for r in rows} == {"rock_tension", "bulk_strength", "bending"}
+    assert {r["regularization"] for r in rows} == {"cell", "paper"}
+    assert all(float(r["peak"]) > 0 for r in rows)
+    seqs = list(csv.DictReader(open(tmp_path / "sequences.csv")))
+    assert len(seqs) == 6 and all(int(s["levels"]) >= 2 for s in seqs)
     report = (tmp_path / "REPORT.md").read_text()
-    assert "quick look" in report and "accuracy_cost.png" in report
-    assert "What converges and what does not" in report
-    assert (tmp_path / "accuracy_cost.png").stat().st_size > 10_000
+    assert "Richardson" in report and "accuracy.png" in report
+    assert (tmp_path / "accuracy.png").stat().st_size > 10_000
+
+
+def test_richardson_recovers_a_known_limit():
+    from ti_swdvib.convergence import richardson
+    h = [4.0, 2.0, 1.0, 0.5]
+    v = [3.0 + 0.7 * x ** 1.5 for x in h]
+    ref, p = richardson(h, v)
+    assert ref == pytest.approx(3.0, rel=1e-9) and p == pytest.approx(1.5, rel=1e-6)
+    # not monotone: the finest value, no order
+    ref, p = richardson([3.0, 2.0, 1.0], [1.0, 1.1, 1.05])
+    assert ref == 1.05 and p != p

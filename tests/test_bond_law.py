@@ -75,7 +75,8 @@ def test_load_unload_reload_soften_break():
 
 
 def test_post_peak_dissipation_equals_G_F_share():
-    mat = Material(E=42.41e9, nu=0.2, eps_y=1e-3, eps_b=2e-3, alpha=0.2, G_F=45.0)
+    mat = Material(E=42.41e9, nu=0.2, eps_y=1e-3, eps_b=2e-3, alpha=0.2, G_F=45.0,
+                   regularization="paper")
     # one small equilateral cell (side 0.5 mm) below the crack-band limit
     s = 5e-4
     pts = np.array([[0, 0], [s, 0], [s / 2, s * math.sqrt(3) / 2]])
@@ -100,15 +101,17 @@ def test_post_peak_dissipation_equals_G_F_share():
 
 
 def test_case_I_drops_at_peak_and_cell_size_limit():
-    mat = Material(E=5.17e9, nu=0.2, eps_y=5.1e-4, eps_b=8.67e-4, alpha=0.2, G_F=None)
+    mat = Material(E=5.17e9, nu=0.2, eps_y=5.1e-4, eps_b=8.67e-4, alpha=0.2, G_F=None,
+                   regularization="paper")
     pts = np.array([[0, 0], [1e-3, 0], [0, 1e-3]])
     cal = calibrate(mat, pts, np.array([[0, 1, 2]]))
     assert np.all(cal.eps_f == mat.eps_b)
     g, ep, alive, _, _ = drive(segments(0.0, 8.66e-4, 8.68e-4, n=11), cal.eps_f[0, 0],
                                eps_y=mat.eps_y, eps_b=mat.eps_b)
     assert alive[10] and not alive[-1] and g[-1] == 0.0
-    # crack-band limit of PHYSICS.md: sqrt(V) <= (gamma/N) 3 G_F / (2 K2 eps_hat^2)
-    bend = Material(E=42.41e9, nu=0.2, eps_y=1e-3, eps_b=2e-3, alpha=0.2, G_F=45.0)
+    # crack-band limit of docs/physics.md: sqrt(V) <= (gamma/N) 3 G_F / (2 K2 eps_hat^2)
+    bend = Material(E=42.41e9, nu=0.2, eps_y=1e-3, eps_b=2e-3, alpha=0.2, G_F=45.0,
+                    regularization="paper")
     lim = bend.max_cell_size()
     side = lambda sv: sv * math.sqrt(4 / math.sqrt(3))  # equilateral side of sqrt(area) sv
     assert 0.8e-3 < side(lim) < 1.0e-3  # "cells of side below about 0.9 mm"

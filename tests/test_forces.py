@@ -80,7 +80,8 @@ def _bond_states_case(mesh, seed):
                                      ("angles", "fracture"), ("angles",)])
 def test_kernels_equal_numpy_reference(effects):
     mesh = random_cells(1200, seed=11)
-    mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0, eps_theta=0.02)
+    mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0, eps_theta=0.02,
+                   regularization="paper")
     sim = Simulation(mesh, mat, effects=effects)
     cal = sim.cal
     eps_p, alive = _bond_states_case(mesh, 4)
@@ -121,6 +122,57 @@ def test_kernels_equal_numpy_reference(effects):
     sim.forces.cell_energies()
     W = S.cell_energy.to_numpy()[:, 0]
     assert np.abs(W - W_ref).max() <= 1e-12 * np.abs(W_ref).max()
+
+
+@pytest.mark.parametrize("effects", [("angles", "plasticity", "fracture"), ("fracture",)])
+@pytest.mark.parametrize("update", [True, False])
+def test_cell_softening_kernels_equal_numpy_reference(effects, update):
+    """Regularization "cell": onsets, softening cells (frozen plastic strains, scaled
+    forces, trapezoidal dissipation), failures and dead cells, against the reference."""
+    mesh = random_cells(1200, seed=12)
+    mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0, eps_theta=0.02)
+    sim = Simulation(mesh, mat, effects=effects)
+    cal = sim.cal
+    assert cal.cell_softening and sim.cell_softening
+    m = mesh.n_cells
+    rng = np.random.default_rng(5)
+    eps_p, alive = _bond_states_case(mesh, 6)
+    alive = np.where(rng.random(m) < 0.05, 0, alive | (rng.random(m) < 0.4) * ref.SOFTENING_BIT)
+    alive = np.where(alive & ref.SOFTENING_BIT != 0, alive | 7, alive)  # bonds die with the cell
+    if "plasticity" not in effects:
+        eps_p[:] = 0.0
+    k0 = cal.kappa0
+    soft = {"kappa": np.where(alive & ref.SOFTENING_BIT != 0, k0 * rng.uniform(1, 3, m), 0.0),
+            "kappa_f": k0 * rng.uniform(1, 6, m), "w0": rng.uniform(0, 1e-3, m),
+            "kappa0": k0, "s0": cal.s0, "band": cal.band, "c_tr": cal.c_tr, "c_1": cal.c_1}
+    u = 8e-3 * 1e-2 * rng.normal(size=mesh.points.shape)  # strains across all branches
+    S = sim.state
+    S.eps_p.from_numpy(eps_p)
+    S.alive.from_numpy(alive.astype(np.int32))
+    S.u.from_numpy(u)
+    for name in ("kappa", "kappa_f", "w0"):
+        getattr(S, name).from_numpy(soft[name])
+    sim.forces.cell_pass(update)
+    law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, sim.effects.plasticity, False)
+    X = mesh.points[mesh.cells]
+    x = (mesh.points + u)[mesh.cells]
+    f_ref, ep_ref, al_ref, rel_ref, st_ref = ref.softening_cell_forces(
+        X, x, cal.l0, cal.k, eps_p, alive, cal.theta0, cal.lam, law, soft,
+        sim.effects.angles, cal.eps_theta, update=update, x_prev=x)  # v = 0: u_prev = u
+    f = _cell_forces(sim)
+    assert np.abs(f - f_ref).max() <= 1e-11 * np.abs(f_ref).max()
+    if update:
+        assert np.array_equal(S.alive.to_numpy(), al_ref)
+        assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 1e-12 * np.abs(ep_ref).max()
+        assert np.abs(S.released.to_numpy() - rel_ref).max() <= 1e-10 * np.abs(rel_ref).max()
+        for name in ("kappa", "kappa_f", "w0"):
+            got, want = getattr(S, name).to_numpy(), st_ref[name]
+            assert np.abs(got - want).max() <= 1e-10 * np.abs(want).max(), name
+        # every branch is visited: onsets, growth, failures
+        onset = (al_ref & ref.SOFTENING_BIT != 0) & (alive & ref.SOFTENING_BIT == 0)
+        assert onset.sum() > 10 and (rel_ref > 0).sum() > 10
+        assert ((al_ref == 0) & (alive != 0)).sum() > 5
+        assert ((al_ref & ref.SOFTENING_BIT != 0) & (st_ref["kappa"] > soft["kappa"])).sum() > 10
 
 
 def test_atomic_assembly_matches_gather():

@@ -15,7 +15,8 @@ from .errors import InputError
 EFFECTS = {
     "angles": "three-body corner-angle stiffness (gives the Poisson ratio)",
     "plasticity": "bond hardening between eps_y and eps_b with plastic strain",
-    "fracture": "bond softening to eps_f and permanent failure; brittle corners (Eq. 5)",
+    "fracture": "softening past the peak with fracture energy G_F and permanent failure "
+                "(per cell, or per bond with regularization 'paper'); brittle corners (Eq. 5)",
     "damping": "mass-proportional damping C = c M",
 }
 

@@ -17,6 +17,12 @@ from .errors import InputError
 GAMMA_N_TRIANGLE = 0.33
 #: gamma/N of Eq. (7) for irregular tetrahedra
 GAMMA_N_TETRA = 0.15
+#: how fracture energy regularises softening: "cell" (one softening onset per cell, the
+#: crack band applied per cell; mesh-objective strength) or "paper" (Eq. 7 per bond, as
+#: printed; the strength then depends on the cell size, docs/physics.md)
+REGULARIZATIONS = ("cell", "paper")
+#: bond directions of the orientation average in uniaxial_response
+_N_DIRECTIONS = 720
 
 
 def _number(name, value, allow_inf=False):
@@ -44,7 +50,16 @@ class Material:
     G_F       fracture energy [J/m^2]; None = Case I (bond drops to zero at the peak)
     eps_theta corner-angle strain at which a corner loses its stiffness, as a fraction of
               its reference angle (Eq. 5); None = corners fail only when a bond of theirs breaks
-    gamma_N   gamma/N of Eq. (7) (0.33 for triangles)
+    gamma_N   gamma/N of Eq. (7) (0.33 for triangles; used by regularization "paper")
+    regularization  "cell" (default): a cell starts to soften, all its bonds and corners
+              together, when its largest principal stress reaches E' eps_b (the elastic
+              stress of its strain, E' the in-plane modulus), and the softening
+              is set so that a crack band one cell wide dissipates G_F: the strength does
+              not depend on the cell size. "paper": Eq. (7) per bond, as printed.
+    f_t       tensile strength [Pa] of the material (uniaxial, homogeneous); None = what
+              eps_y, eps_b and alpha give (``strength``). Given, eps_y and eps_b are both
+              scaled (their ratio and alpha kept) so that ``strength`` equals f_t, at any
+              cell size. Needs regularization "cell".
     """
 
     E: float
@@ -58,6 +73,8 @@ class Material:
     G_F: float | None = None
     eps_theta: float | None = None
     gamma_N: float = GAMMA_N_TRIANGLE
+    regularization: str = "cell"
+    f_t: float | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -97,6 +114,26 @@ class Material:
         set_("gamma_N", _number("gamma_N", self.gamma_N))
         if self.gamma_N <= 0:
             raise InputError("gamma_N", f"must be > 0 (got {self.gamma_N:g})")
+        if self.regularization not in REGULARIZATIONS:
+            raise InputError("regularization", f"must be one of {', '.join(REGULARIZATIONS)} "
+                             f"(got {self.regularization!r})")
+        if self.f_t is not None:
+            set_("f_t", _number("f_t", self.f_t))
+            if self.f_t <= 0:
+                raise InputError("f_t", f"must be > 0 Pa or None (got {self.f_t:g})")
+            if self.regularization != "cell":
+                raise InputError("f_t", "needs regularization 'cell': with the paper's "
+                                 "bond-level Eq. (7) the strength depends on the cell size")
+            if math.isinf(self.eps_b):
+                raise InputError("f_t", "needs a finite eps_b (the shape of the bond law)")
+            # the bond law is piecewise linear and homogeneous: scaling eps_y and eps_b by s
+            # scales the whole stress-strain curve, so one evaluation gives the factor
+            scale = self.f_t / uniaxial_strength(self)
+            if not (math.isfinite(scale) and scale > 0):
+                raise InputError("f_t", f"gives no finite bond strains (scale {scale:g})")
+            if abs(scale - 1.0) > 1e-12:
+                set_("eps_y", self.eps_y * scale)
+                set_("eps_b", self.eps_b * scale)
 
     # -- elastic constants --------------------------------------------------------------
     @staticmethod
@@ -119,7 +156,7 @@ class Material:
 
     @property
     def mu3(self) -> float:
-        """Shear modulus carried by the corner angles [Pa] (PHYSICS.md: mu - K2/2), in a
+        """Shear modulus carried by the corner angles [Pa] (docs/physics.md: mu - K2/2), in a
         closed form that is exactly 0 at the Poisson limit."""
         E, nu = self.E, self.nu
         if self.plane == "stress":
@@ -151,6 +188,14 @@ class Material:
         """Bond strain-equivalent of the peak force, eps_y + alpha (eps_b - eps_y)."""
         return self.eps_y + self.alpha * (self.eps_b - self.eps_y)
 
+    @property
+    def strength(self) -> float:
+        """Uniaxial tensile strength [Pa] of the lattice in a homogeneous test, with
+        regularization "cell": the stress at which its cells start to soften, the same at
+        every cell size (``uniaxial_strength``). With "paper" this is the stress at the
+        first bond peak; the peak a test measures is higher and grows as cells shrink."""
+        return uniaxial_strength(self)
+
     def replace(self, **changes) -> "Material":
         d = asdict(self)
         d.update(changes)
@@ -159,15 +204,96 @@ class Material:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    def max_cell_size(self) -> float:
-        """Largest sqrt(cell area) [m] whose bonds can dissipate G_F on a softening branch.
-
-        PHYSICS.md, crack-band limit: sqrt(V) <= (gamma/N) 3 G_F / (2 K2 eps_hat^2).
-        inf without fracture energy (Case I) or without a peak.
-        """
+    def max_cell_size(self, plasticity: bool = True) -> float:
+        """The crack-band limit [m]: the largest cell that can dissipate G_F on a softening
+        branch (docs/physics.md). "cell": the cell's width across the crack,
+        w <= 2 G_F E' / f_t^2 (E' the in-plane modulus); "paper": sqrt(V) <=
+        (gamma/N) 3 G_F / (2 K2 eps_hat^2). inf without fracture energy (Case I) or peak.
+        ``plasticity`` False: the bond law the kernels use without the plasticity effect
+        (elastic up to eps_b)."""
         if self.G_F is None or math.isinf(self.eps_b):
             return math.inf
-        return self.gamma_N * 3.0 * self.G_F / (2.0 * self.K2 * self.eps_hat ** 2)
+        m = self if plasticity else self.replace(eps_y=self.eps_b, f_t=None)
+        if self.regularization == "cell":
+            return 2.0 * self.G_F * self.E_plane / uniaxial_strength(m) ** 2
+        return m.gamma_N * 3.0 * m.G_F / (2.0 * m.K2 * m.eps_hat ** 2)
+
+
+def _bond_directions(n=_N_DIRECTIONS):
+    phi = (np.arange(n) + 0.5) * (math.pi / n)
+    return np.cos(phi), np.sin(phi)
+
+
+def uniaxial_response(material: Material, strains, plasticity: bool = True):
+    """Homogeneous uniaxial-stress response of the lattice before softening: (stress [Pa],
+    lateral strain [-]) at each axial strain of ``strains`` (increasing, >= 0).
+
+    Cauchy-Born on an isotropic distribution of bond directions (the calibration's own
+    assumption, docs/physics.md): a bond along n has strain n.eps.n and the monotonic
+    force of the bond law (elastic, then hardening from eps_y; no softening), the corners
+    add 2 mu3 dev(eps); the lateral strain makes the lateral stress zero.
+    """
+    m = material
+    ey = m.eps_y if plasticity else m.eps_b
+    c, s = _bond_directions()
+    c2, s2 = c * c, s * s
+    K2, mu3 = m.K2, m.mu3
+
+    def stress(exx, eyy):
+        e = exx * c2 + eyy * s2
+        g = np.where(e > ey, ey + m.alpha * (e - ey), e)
+        dev = 0.5 * (exx - eyy)
+        return (4.0 * K2 * np.mean(g * c2) + 2.0 * mu3 * dev,
+                4.0 * K2 * np.mean(g * s2) - 2.0 * mu3 * dev)
+
+    sig, lat = [], []
+    for exx in np.asarray(strains, float):
+        lo, hi = -exx, 0.0  # sigma_yy rises with eps_yy: bisection on the lateral strain
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if stress(exx, mid)[1] > 0.0:
+                hi = mid
+            else:
+                lo = mid
+        eyy = 0.5 * (lo + hi)
+        sig.append(stress(exx, eyy)[0])
+        lat.append(eyy)
+    return np.array(sig), np.array(lat)
+
+
+def onset_coefficients(material: Material):
+    """(c_tr, c_1) of the equivalent strain of the softening onset, c_tr tr(eps) + c_1 eps_1:
+    the largest principal stress of the isotropic elastic response, (K2 - mu) tr(eps) +
+    2 mu eps_1, over the in-plane modulus E' (uniaxial tension gives the axial strain)."""
+    m = material
+    return (m.K2 - m.mu) / m.E_plane, 2.0 * m.mu / m.E_plane
+
+
+def uniaxial_strength(material: Material, plasticity: bool = True) -> float:
+    """Stress [Pa] of the homogeneous uniaxial response when the onset's equivalent strain
+    (``onset_coefficients``) reaches eps_b: where regularization "cell" starts to soften
+    (inf without a peak). The axial strain at that point is found by secant iterations
+    (the equivalent strain is the axial strain up to the plastic change of the lateral
+    contraction)."""
+    m = material
+    if math.isinf(m.eps_b):
+        return math.inf
+    c_tr, c_1 = onset_coefficients(m)
+
+    def residual(exx):
+        sig, lat = uniaxial_response(m, [exx], plasticity)
+        return c_tr * (exx + lat[0]) + c_1 * exx - m.eps_b, sig[0]
+
+    x0, x1 = m.eps_b, 1.05 * m.eps_b
+    (f0, s0), (f1, s1) = residual(x0), residual(x1)
+    for _ in range(30):
+        if f1 == 0.0 or f1 == f0:
+            break
+        x0, x1, f0 = x1, x1 - f1 * (x1 - x0) / (f1 - f0), f1
+        f1, s1 = residual(x1)
+        if abs(f1) <= 1e-14 * m.eps_b:
+            break
+    return float(s1)
 
 
 @dataclass
@@ -178,6 +304,12 @@ class Calibration:
     area (m,) [m^2], node_mass (n,) [kg]; bond e joins local nodes (e, (e+1) % 3).
     eps_y, eps_b, alpha are the bond-law constants the kernels use (eps_y = eps_b when
     plasticity is not simulated: the bond is then elastic up to its peak).
+
+    regularization "cell" (with fracture): the bonds harden without a peak of their own
+    (eps_b and eps_f inf) and the cell softens as a whole once its equivalent strain
+    c_tr tr(eps) + c_1 eps_1 (the largest principal stress of the elastic response over E')
+    passes kappa0 [-]; s0 [-] is the elastic strain at the peak (f_t / E'), band
+    [m] = 2 G_F / f_t (0: Case I, the cell fails at the peak) and f_t [Pa] the strength.
     """
 
     l0: np.ndarray
@@ -192,6 +324,18 @@ class Calibration:
     alpha: float
     eps_theta: float
     snapback_cells: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    regularization: str = "paper"
+    kappa0: float = math.inf
+    s0: float = 0.0
+    band: float = 0.0
+    f_t: float = math.inf
+    c_tr: float = 0.0
+    c_1: float = 1.0
+
+    @property
+    def cell_softening(self) -> bool:
+        """True when the cells soften as a whole (regularization "cell" with fracture)."""
+        return self.regularization == "cell" and math.isfinite(self.kappa0)
 
 
 def cell_geometry(points: np.ndarray, cells: np.ndarray):
@@ -214,10 +358,11 @@ def cell_geometry(points: np.ndarray, cells: np.ndarray):
 def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
               plasticity: bool = True, fracture: bool = True,
               strict: bool = False) -> Calibration:
-    """Calibrate every cell from its own geometry (PHYSICS.md, 2D Cauchy-Born).
+    """Calibrate every cell from its own geometry (docs/physics.md, 2D Cauchy-Born).
 
-    k_edge = 4 K2 V t / (3 l0^2), lambda = 2 mu3 V t / sum sin^2(theta0), and eps_f of
-    Eq. (7). Cells too large to dissipate G_F on a softening branch (the crack-band limit)
+    k_edge = 4 K2 V t / (3 l0^2), lambda = 2 mu3 V t / sum sin^2(theta0); with fracture,
+    the cell softening constants (regularization "cell") or eps_f of Eq. (7) per bond
+    ("paper"). Cells too large to dissipate G_F on a softening branch (the crack-band limit)
     get eps_f = eps_b (brittle) and are reported with a warning; ``strict`` makes that an
     error instead.
     """
@@ -235,7 +380,34 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
     alpha = m.alpha
     eps_hat = eps_y + alpha * (eps_b - eps_y)
     snap = np.zeros(0, np.int64)
-    if not fracture or math.isinf(eps_b):
+    soft = {}
+    if fracture and math.isfinite(eps_b) and m.regularization == "cell":
+        if m.f_t is not None and not plasticity:
+            # the strength asked for, with the bond law the kernels use (elastic to eps_b)
+            eps_b = eps_y = m.eps_b * m.f_t / uniaxial_strength(m, plasticity=False)
+        f_t = uniaxial_strength(m.replace(eps_y=eps_y, eps_b=eps_b, f_t=None))
+        band = 0.0 if m.G_F is None else 2.0 * m.G_F / f_t
+        c_tr, c_1 = onset_coefficients(m)
+        soft = dict(regularization="cell", kappa0=float(eps_b), s0=f_t / m.E_plane,
+                    band=float(band), f_t=float(f_t), c_tr=c_tr, c_1=c_1)
+        if m.G_F is not None:
+            # a cell wider across the crack than the limit would snap back: it fails at the
+            # peak (kappa_f = kappa0) and dissipates less than G_F
+            lim = band / soft["s0"]
+            widest = l0.max(axis=1)
+            snap = np.nonzero(widest > lim)[0]
+            if len(snap):
+                msg = (f"{len(snap)} of {len(cells)} cells are larger than the crack-band "
+                       f"limit (width across the crack <= 2 G_F E'/f_t^2 = {lim:.3g} m for "
+                       f"G_F = {m.G_F:g} J/m^2; longest edge here {widest.max():.3g} m): cracking "
+                       "in some directions, they fail at the peak and dissipate less than "
+                       "G_F; refine where cracks run")
+                if strict:
+                    raise InputError("h", msg)
+                warnings.warn(msg, stacklevel=2)
+        eps_f = np.full_like(l0, math.inf)
+        eps_b = math.inf  # the bonds themselves only harden
+    elif not fracture or math.isinf(eps_b):
         eps_f = np.full_like(l0, math.inf)
         eps_b = math.inf
     elif m.G_F is None:
@@ -262,4 +434,5 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
     eps_theta = math.inf if (m.eps_theta is None or not fracture) else m.eps_theta
     return Calibration(l0=l0, k=k, eps_f=eps_f, theta0=theta0, lam=lam, area=area,
                        node_mass=node_mass, eps_y=float(eps_y), eps_b=float(eps_b),
-                       alpha=float(alpha), eps_theta=float(eps_theta), snapback_cells=snap)
+                       alpha=float(alpha), eps_theta=float(eps_theta), snapback_cells=snap,
+                       **soft)

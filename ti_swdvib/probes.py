@@ -9,7 +9,8 @@
 
 Break times
     ``first_broken[c]`` is the step of the first history sample at which cell ``c`` had a
-    broken bond (damage > 0), -1 if it never broke. The resolution is the runner's sampling
+    broken bond (damage > 0; with regularization "cell", softening damage >= ``CRACKED``),
+    -1 if it never broke. The resolution is the runner's sampling
     interval (``run.every`` steps); cells that break between the same two samples share a
     step. ``attach`` hooks the probe into ``SceneRun``'s sampling as one of its
     ``observers`` (called after every history row; a runner without observers has its
@@ -48,8 +49,13 @@ import math
 
 import numpy as np
 
-__all__ = ["CrackTipProbe", "initiation_angle", "line_orientation", "mts_angle",
+__all__ = ["CrackTipProbe", "initiation_angle", "path_angle", "line_orientation", "mts_angle",
            "cell_centroids", "local_cell_size"]
+
+
+#: damage from which a cell of regularization "cell" counts as cracked (its softening has
+#: taken half its stiffness in tension)
+CRACKED = 0.5
 
 
 # ------------------------------------------------------------------ geometry
@@ -132,6 +138,32 @@ def initiation_angle(tip, centroids, first_broken, *, direction=None, radius=3e-
     return {"angle": angle, "angle_through_tip": through_tip, "cells": used.tolist(),
             "steps": fb[used].astype(int).tolist(),
             "n_candidates": int(len(idx)), "first_step": int(fb[used[0]]) if len(used) else -1}
+
+
+def path_angle(tip, centroids, cracked, *, direction=None, behind=5e-4) -> dict:
+    """The orientation of the whole crack grown from one tip: the total-least-squares line
+    through the centroids of every cracked cell ahead of the tip ((c - tip) . direction >=
+    -behind), not only the first few (``initiation_angle``).
+
+    cracked  (m,) bool: the cells the crack runs through (e.g. damage >= 0.5)
+    Returns {angle [deg from +x, (-90, 90]] or NaN, n (cells used), length [m] (their
+    extent along the line)}.
+    """
+    tip = np.asarray(tip, float).reshape(2)
+    rel = np.asarray(centroids, float).reshape(-1, 2) - tip
+    ok = np.asarray(cracked, bool).reshape(-1).copy()
+    if direction is not None:
+        d = np.asarray(direction, float).reshape(2)
+        n = math.hypot(*d)
+        if n > 0:
+            ok &= rel @ (d / n) >= -behind
+    v = rel[ok]
+    if len(v) < 3:
+        return {"angle": math.nan, "n": int(len(v)), "length": 0.0}
+    c = v - v.mean(axis=0)
+    angle = line_orientation(c)
+    t = c @ np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
+    return {"angle": angle, "n": int(len(v)), "length": float(t.max() - t.min())}
 
 
 def mts_angle(beta_deg: float) -> dict:
@@ -233,7 +265,12 @@ class CrackTipProbe:
             self.samples += 1
             self.last_step = int(sim.n_steps)
             return 0
-        return self.record(sim.damage(), sim.n_steps)
+        d = sim.damage()
+        if getattr(sim, "cell_softening", False):
+            # a softening cell is only starting to crack: count it from D >= 1/2 (with the
+            # paper's law a cell counts from its first broken bond, damage 1/3)
+            d = np.where(d >= CRACKED, d, 0.0)
+        return self.record(d, sim.n_steps)
 
     def attach(self, run, also=None):
         """Sample at every history row of ``run`` (a SceneRun) from now on; ``also(sim,
@@ -296,6 +333,15 @@ class CrackTipProbe:
     def angles(self) -> list[float]:
         """Initiation angle [deg from +x, (-90, 90]] at each tip, NaN where nothing broke."""
         return [r["angle"] for r in self.tip_results()]
+
+    def path_angles(self, damage, min_damage: float = CRACKED) -> list[dict]:
+        """Per tip, ``path_angle`` of the cells with ``damage`` (m,) >= ``min_damage`` now
+        (e.g. ``sim.damage()`` at the end of a run): where the crack went, not only where
+        it started."""
+        cracked = np.asarray(damage, float).reshape(-1) >= min_damage
+        return [path_angle(t, self.centroids, cracked, direction=d,
+                           behind=self.behind if d is not None else 0.0)
+                for t, d in zip(self.tips, self.directions())]
 
     def result(self) -> dict:
         return {"definition": "orientation [deg, (-90, 90], from +x, counter-clockwise] of the "

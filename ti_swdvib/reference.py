@@ -23,6 +23,8 @@ BOND_NODES = ((0, 1), (1, 2), (2, 0))
 CORNER_NODES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (I, J, K)
 CORNER_BONDS = ((0, 2), (1, 0), (2, 1))
 ALL_ALIVE = (1 << (NB + NC)) - 1
+#: set once a cell has started to soften (regularization "cell"); not part of ALL_ALIVE
+SOFTENING_BIT = 1 << (NB + NC)
 
 
 @dataclass(frozen=True)
@@ -106,8 +108,77 @@ def bond_dissipation(eps_p, alive, eps_f, law: BondLaw):
     return plastic, frac
 
 
+def equivalent_strain(X, x, c_tr, c_1):
+    """Equivalent strain of the softening onset (physics/softening.py) [-] and the
+    principal direction (m,2) of triangles with reference nodes X and current nodes x
+    (m,3,2): c_tr tr(E) + c_1 E1 of the Green strain E."""
+    Dm = np.stack([X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]], -1)  # columns: reference edges
+    Du = np.stack([x[:, 1] - X[:, 1] - (x[:, 0] - X[:, 0]),
+                   x[:, 2] - X[:, 2] - (x[:, 0] - X[:, 0])], -1)
+    H = Du @ np.linalg.inv(Dm)
+    E = 0.5 * (H + np.swapaxes(H, 1, 2) + np.swapaxes(H, 1, 2) @ H)
+    w, v = np.linalg.eigh(E)
+    return c_tr * (w[:, 0] + w[:, 1]) + c_1 * w[:, -1], v[:, :, -1]
+
+
+def cell_width(X, n):
+    """Width [m] of triangles (reference nodes X (m,3,2)) along unit directions n (m,2)."""
+    p = np.einsum("mad,md->ma", X - X[:, :1], n)
+    return p.max(1) - p.min(1)
+
+
+def closure(el, delta):
+    """Compression-only response of a cracked bond (physics/softening.closure): (force,
+    energy) in strain units."""
+    x = -np.asarray(el, float)
+    c = np.where(x <= 0, 0.0, np.where(x < delta, -x * x / (2 * delta), -(x - 0.5 * delta)))
+    C = np.where(x <= 0, 0.0, np.where(x < delta, x ** 3 / (6 * delta),
+                                       0.5 * x * x - 0.5 * delta * x + delta ** 2 / 6))
+    return c, C
+
+
+def softening_factor(kappa, kappa_f, kappa0, s0):
+    """1 - D of cell softening (physics/softening.py): 1 up to kappa0, 0 from kappa_f."""
+    kappa = np.asarray(kappa, float)
+    kappa_f = np.broadcast_to(np.asarray(kappa_f, float), kappa.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = s0 * (kappa_f - kappa) / ((kappa_f - kappa0) * (s0 + kappa - kappa0))
+    return np.where(kappa <= kappa0, 1.0, np.where(kappa < kappa_f, r, 0.0))
+
+
 def _wrap(d):
     return np.where(d > np.pi, d - 2 * np.pi, np.where(d < -np.pi, d + 2 * np.pi, d))
+
+
+def _corners(x, f, alive, theta0, lam, eps_theta, check, scale=1.0):
+    """Add the corner forces of cells at x (m,3,2) into f, each torque scaled by ``scale``
+    (1 - D of cell softening); with ``check`` a corner fails for good once a bond of its
+    is broken or |dtheta| > eps_theta theta0. Returns (alive, released energy [J], the
+    unscaled energy of the corners still acting [J])."""
+    released = np.zeros(x.shape[0])
+    w = np.zeros(x.shape[0])
+    for c, (I, J, K) in enumerate(CORNER_NODES):
+        a = x[:, J] - x[:, I]
+        b = x[:, K] - x[:, I]
+        cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        dth = _wrap(np.arctan2(cross, (a * b).sum(-1)) - theta0[:, c])
+        bit = 1 << (NB + c)
+        on = alive & bit != 0
+        if check:
+            b1, b2 = CORNER_BONDS[c]
+            bonds_ok = ((alive >> b1) & 1 == 1) & ((alive >> b2) & 1 == 1)
+            dies = on & ~(bonds_ok & (np.abs(dth) <= eps_theta * theta0[:, c]))
+            released += np.where(dies, 0.5 * scale * lam * dth ** 2, 0.0)
+            alive = np.where(dies, alive & ~bit, alive)
+            on = on & ~dies
+        w += np.where(on, 0.5 * lam * dth ** 2, 0.0)
+        T = np.where(on, scale * lam * dth, 0.0)
+        fJ = -T[:, None] * np.stack([a[:, 1], -a[:, 0]], -1) / (a ** 2).sum(-1)[:, None]
+        fK = -T[:, None] * np.stack([-b[:, 1], b[:, 0]], -1) / (b ** 2).sum(-1)[:, None]
+        f[:, J] += fJ
+        f[:, K] += fK
+        f[:, I] -= fJ + fK
+    return alive, released, w
 
 
 def cell_forces(x, l0, k, eps_f, eps_p, alive, theta0, lam, law: BondLaw,
@@ -135,40 +206,103 @@ def cell_forces(x, l0, k, eps_f, eps_p, alive, theta0, lam, law: BondLaw,
         f[:, i] += F
     released = np.zeros(m)
     if angles:
-        for c, (I, J, K) in enumerate(CORNER_NODES):
-            a = x[:, J] - x[:, I]
-            b = x[:, K] - x[:, I]
-            cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-            dot = (a * b).sum(-1)
-            dth = _wrap(np.arctan2(cross, dot) - theta0[:, c])
-            bit = 1 << (NB + c)
-            on = alive & bit != 0
-            if law.fracture and update:
-                b1, b2 = CORNER_BONDS[c]
-                bonds_ok = ((alive >> b1) & 1 == 1) & ((alive >> b2) & 1 == 1)
-                dies = on & ~(bonds_ok & (np.abs(dth) <= eps_theta * theta0[:, c]))
-                released += np.where(dies, 0.5 * lam * dth ** 2, 0.0)
-                alive = np.where(dies, alive & ~bit, alive)
-                on = on & ~dies
-            T = np.where(on, lam * dth, 0.0)
-            a2 = (a ** 2).sum(-1)
-            b2_ = (b ** 2).sum(-1)
-            fJ = -T[:, None] * np.stack([a[:, 1], -a[:, 0]], -1) / a2[:, None]
-            fK = -T[:, None] * np.stack([-b[:, 1], b[:, 0]], -1) / b2_[:, None]
-            f[:, J] += fJ
-            f[:, K] += fK
-            f[:, I] -= fJ + fK
+        alive, released, _ = _corners(x, f, alive, theta0, lam, eps_theta,
+                                      law.fracture and update)
     return f, eps_p, alive, released
 
 
-def cell_energy(x, l0, k, eps_p, alive, theta0, lam, angles=True):
-    """Stored (recoverable) energy of each cell [J] in its current state."""
+def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, soft,
+                          angles=True, eps_theta=math.inf, update=True, x_prev=None):
+    """cell_forces for regularization "cell" (physics/softening.py, forces.py).
+
+    X (m,3,2) reference node positions [m]; soft a dict with the cell state arrays
+    kappa, kappa_f, w0 (m,) and the constants kappa0, s0, band, c_tr, c_1; x_prev (m,3,2) the node
+    positions of the previous step (None: x), whose energy starts the trapezoid of a cell
+    that starts to soften. Returns forces (m,3,2) [N], eps_p, alive, released (m,) [J] and
+    the updated state dict.
+    """
+    x = np.asarray(x, float)
+    m = x.shape[0]
+    alive = np.asarray(alive, np.int64).copy()
+    alive_in = alive.copy()
+    eps_p = np.asarray(eps_p, float).copy()
+    kappa, kappa_f, w0 = (np.asarray(soft[k], float).copy() for k in ("kappa", "kappa_f", "w0"))
+    k0, s0 = soft["kappa0"], soft["s0"]
+    bonds = (1 << NB) - 1
+    live = alive & bonds != 0
+    was_soft = live & (alive & SOFTENING_BIT != 0)
+    kap_old = np.where(was_soft, kappa, 0.0)
+    kap = kap_old.copy()
+    grew = np.zeros(m, bool)
+    if update:
+        k_now, n = equivalent_strain(X, x, soft["c_tr"], soft["c_1"])
+        grew = live & (k_now > k0) & (k_now > kap_old)
+        onset = grew & ~was_soft
+        with np.errstate(divide="ignore"):
+            kf = np.maximum(k0 - s0 + soft["band"] / cell_width(X, n), k0)
+        kappa_f = np.where(onset, kf, kappa_f)
+        alive = np.where(onset, alive | SOFTENING_BIT, alive)
+        kap_old = np.where(onset, k0, kap_old)
+        kap = np.where(grew, k_now, kap)
+    frozen = live & (alive & SOFTENING_BIT != 0)
+    om = np.where(frozen, softening_factor(kap, kappa_f, k0, s0), 1.0)
+    om_old = np.where(frozen, softening_factor(kap_old, kappa_f, k0, s0), 1.0)
+    hard = BondLaw(law.eps_y, math.inf, law.alpha, law.plasticity, fracture=False)
+    f = np.zeros((m, 3, 2))
+    w_now = np.zeros(m)
+    failed = alive & bonds == 0
+    for e, (i, j) in enumerate(BOND_NODES):
+        d = x[:, j] - x[:, i]
+        l = np.sqrt((d ** 2).sum(-1))
+        eps = (l - l0[:, e]) / l0[:, e]
+        a_e = (alive >> e) & 1 == 1
+        g_u, ep_u, a_u = bond_update(eps, eps_p[:, e], a_e, math.inf, hard, update)
+        el = eps - eps_p[:, e]
+        # between the intact response and closure by om (failed: closure only)
+        c, C = closure(el, k0)
+        o = np.where(failed, 0.0, om)
+        g_s = o * el + (1.0 - o) * c
+        g = np.where(frozen | failed, g_s, g_u)
+        eps_p[:, e] = np.where(frozen | failed, eps_p[:, e], ep_u)
+        a_new = np.where(frozen | failed, a_e, a_u)
+        alive = np.where(a_new, alive, alive & ~(1 << e))
+        w_now += np.where(frozen, k[:, e] * l0[:, e] ** 2 * (0.5 * el ** 2 - C), 0.0)
+        F = (k[:, e] * l0[:, e] * g / l)[:, None] * d
+        f[:, j] -= F
+        f[:, i] += F
+    released = np.zeros(m)
+    if angles:
+        alive, released, w_corners = _corners(x, f, alive, theta0, lam, eps_theta, update, om)
+        w_now += np.where(frozen, w_corners, 0.0)
+    state = {"kappa": kappa, "kappa_f": kappa_f, "w0": w0}
+    if update:
+        w_first = w_now
+        if x_prev is not None:
+            w_first = cell_energy(x_prev, l0, k, eps_p, alive_in & ALL_ALIVE, theta0, lam,
+                                  angles, above_closure=k0)
+        w_prev = np.where(alive_in & SOFTENING_BIT != 0, w0, w_first)
+        step = frozen & grew
+        released += np.where(step, 0.5 * (w_prev + w_now) * (om_old - om), 0.0)
+        alive = np.where(step & (om <= 0.0), 0, alive)
+        state = {"kappa": np.where(step, kap, kappa), "kappa_f": kappa_f,
+                 "w0": np.where(frozen, w_now, w0)}
+    return f, eps_p, alive, released, state
+
+
+def cell_energy(x, l0, k, eps_p, alive, theta0, lam, angles=True, above_closure=None):
+    """Stored (recoverable) energy of each cell [J] in its current state; with
+    ``above_closure`` = delta, the bonds' energy above their closure (what cell softening
+    takes) instead."""
     x = np.asarray(x, float)
     W = np.zeros(x.shape[0])
     for e, (i, j) in enumerate(BOND_NODES):
         l = np.sqrt(((x[:, j] - x[:, i]) ** 2).sum(-1))
         el = (l - l0[:, e]) / l0[:, e] - eps_p[:, e]
-        W += np.where((alive >> e) & 1 == 1, 0.5 * k[:, e] * l0[:, e] ** 2 * el ** 2, 0.0)
+        on = (alive >> e) & 1 == 1
+        w = 0.5 * el ** 2
+        if above_closure is not None:
+            w = w - closure(el, above_closure)[1]
+        W += np.where(on, k[:, e] * l0[:, e] ** 2 * w, 0.0)
     if angles:
         for c, (I, J, K) in enumerate(CORNER_NODES):
             a = x[:, J] - x[:, I]

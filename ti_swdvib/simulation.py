@@ -87,9 +87,11 @@ class Simulation:
             incidence = _incidence(self.cells, len(self.points))
         self.model = Model(self.topo, self.points, self.cells, self.cal, incidence, self.real,
                            self.effects)
-        self.state = State(self.topo, len(self.points), len(self.cells), self.real)
+        self.cell_softening = self.effects.fracture and self.cal.cell_softening
+        self.state = State(self.topo, len(self.points), len(self.cells), self.real,
+                           self.cell_softening)
         self.forces = ForcePass(self.topo, self.model, self.state, self.effects, self.cal,
-                                self.real, assembly)
+                                self.real, assembly, dt)
         self.integrator = Verlet(self.topo, self.model, self.state, self.forces,
                                  self.effects.damping, self.real)
         # small meshes (or any mesh on one CPU thread) step in serial batches: one launch
@@ -165,6 +167,11 @@ class Simulation:
     def fix(self, nodes, components="xy") -> int:
         """Hold ``components`` of ``nodes`` where they are now."""
         return self.prescribe(nodes, Hold(), (1.0, 1.0), components)
+
+    def free_components(self) -> np.ndarray:
+        """(n,2) bool: True where a node's x / y component is free (neither fixed nor
+        prescribed by any group)."""
+        return self._bc_kind == 0
 
     def _path_vector(self, t):
         from .state import MAX_GROUPS
@@ -340,6 +347,12 @@ class Simulation:
 
     # -- energies, damage ----------------------------------------------------------------
     @property
+    def initial_energy(self) -> float | None:
+        """E_0 of the energy balance [J]: kinetic + stored energy of the state before the
+        first step (what was set or prescribed before it); None until the first step."""
+        return self._initial_energy
+
+    @property
     def _npreal(self):
         return np.float32 if self.precision == "f32" else np.float64
 
@@ -399,9 +412,63 @@ class Simulation:
         """Number of broken bonds (each cell owns its bonds, so a mesh edge counts twice)."""
         return int((~self.bond_states()["bond_alive"]).sum())
 
+    def softening(self) -> np.ndarray:
+        """Per-cell softening damage D (m,) [-] of regularization "cell": 0 until the cell's
+        largest principal strain passes kappa0, 1 once it has failed (zeros otherwise)."""
+        runtime.check(self.epoch)
+        if not self.cell_softening:
+            return np.zeros(self.n_cells)
+        from .reference import softening_factor
+        alive = self.state.alive.to_numpy()
+        kap = self.state.kappa.to_numpy().astype(np.float64)
+        kf = self.state.kappa_f.to_numpy().astype(np.float64)
+        c = self.cal
+        d = np.where(alive & self.topo.softening_bit != 0,
+                     1.0 - softening_factor(kap, kf, c.kappa0, c.s0), 0.0)
+        return np.where(alive & ((1 << self.topo.NB) - 1) == 0, 1.0, d)
+
     def damage(self) -> np.ndarray:
-        """Per-cell damage (m,): the fraction of the cell's bonds that are broken."""
-        return (~self.bond_states()["bond_alive"]).mean(axis=1)
+        """Per-cell damage (m,) [-]: the fraction of the cell's bonds that are broken, or
+        its softening damage D where that is larger (regularization "cell")."""
+        broken = (~self.bond_states()["bond_alive"]).mean(axis=1)
+        return np.maximum(broken, self.softening()) if self.cell_softening else broken
+
+    # -- looking at it (ti_swdvib.render / ti_swdvib.frames) -----------------------------
+    def render(self, path=None, field=None, width=1280, height=720, magnify=10.0, **kw):
+        """The picture (H, W, 3) uint8 of the current state; also a PNG at ``path`` if given.
+        ``field`` None: two panels, damage (plastic strain without fracture) and max
+        principal stress; a field name (damage, plastic, stress, displacement): that field
+        alone. ``kw``: Renderer options."""
+        from .frames import SceneFrames, panel_fields
+        from .render import _atomic_image, sim_render
+        if field is not None:
+            return sim_render(self, None if path is None else str(path), field=field,
+                              width=width, height=height, magnify=magnify, caption=self._line(),
+                              **kw)
+        img = SceneFrames(self, width, height, title="Simulation", curve=False,
+                          fields=panel_fields(self), magnify=magnify, autorange="frame",
+                          **kw).frame(caption=self._line())
+        if path is not None:
+            _atomic_image(path, img)
+        return img
+
+    def _repr_png_(self):
+        from .frames import png_bytes
+        return png_bytes(self.render())
+
+    def _line(self) -> str:
+        s = f"{self.n_cells} cells, step {self.n_steps}, t = {self.time * 1e3:.4g} ms"
+        if self.effects.fracture:
+            s += f", broken bonds {self.broken_bonds()}"
+        return s
+
+    def __repr__(self):
+        try:
+            line = self._line()
+        except Exception:  # noqa: BLE001 - a repr must not fail
+            line = f"{self.n_cells} cells"
+        return (f"Simulation({line}, effects={'+'.join(self.effects.names) or 'bonds'}, "
+                f"{self.precision} on {self.arch})")
 
 
 def _hash(points, cells) -> bytes:

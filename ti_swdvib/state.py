@@ -38,6 +38,8 @@ class Topology:
         self.corner_nodes = ref.CORNER_NODES
         self.corner_bonds = ref.CORNER_BONDS
         self.all_alive = ref.ALL_ALIVE
+        #: alive bit of a cell that has started to soften (regularization "cell")
+        self.softening_bit = ref.SOFTENING_BIT
 
 
 class Model:
@@ -98,7 +100,7 @@ class State:
     and the per-node / per-cell energy accumulators (f64, summed in numpy so totals are
     reproducible)."""
 
-    def __init__(self, topo: Topology, n: int, m: int, real):
+    def __init__(self, topo: Topology, n: int, m: int, real, cell_softening: bool = False):
         d, NV, NB = topo.dim, topo.NV, topo.NB
         self.u = ti.Vector.field(d, real, n)            # displacement [m]
         self.v = ti.Vector.field(d, real, n)            # velocity at the half step [m/s]
@@ -111,6 +113,15 @@ class State:
         self.w_damp = ti.field(ti.f64, n)               # work of damping [J]
         self.cell_energy = ti.Vector.field(3, ti.f64, m)  # stored, plastic, fracture [J]
         self.bad = ti.field(ti.i32, ())                 # first non-finite node, or -1
+        self.checkpoint_fields = self.CHECKPOINT_FIELDS
+        if cell_softening:
+            # largest principal strain a softening cell has reached, and where it fails
+            self.kappa = ti.field(real, m)              # [-]
+            self.kappa_f = ti.field(real, m)            # [-]
+            # undamaged elastic energy of a softening cell at the last step [J]: the
+            # dissipation of a step is the mean of its two ends times the growth of D
+            self.w0 = ti.field(real, m)
+            self.checkpoint_fields += ("kappa", "kappa_f", "w0")
         self.reset(topo)
 
     def reset(self, topo: Topology):
@@ -124,15 +135,19 @@ class State:
         self.w_ext.fill(0)
         self.w_damp.fill(0)
         self.cell_energy.fill(0)
+        if hasattr(self, "kappa"):
+            self.kappa.fill(0)
+            self.kappa_f.fill(0)
+            self.w0.fill(0)
 
-    #: fields a checkpoint holds, in order
+    #: fields a checkpoint holds, in order (plus kappa, kappa_f with cell softening)
     CHECKPOINT_FIELDS = ("u", "v", "f", "eps_p", "alive", "cell_f", "released", "w_ext", "w_damp")
 
     def to_numpy(self) -> dict:
-        return {name: getattr(self, name).to_numpy() for name in self.CHECKPOINT_FIELDS}
+        return {name: getattr(self, name).to_numpy() for name in self.checkpoint_fields}
 
     def from_numpy(self, arrays: dict):
-        for name in self.CHECKPOINT_FIELDS:
+        for name in self.checkpoint_fields:
             getattr(self, name).from_numpy(arrays[name])
 
 

@@ -1,4 +1,4 @@
-"""Two-body elastoplastic softening bond (PHYSICS.md, Eq. 7) as a Taichi function.
+"""Two-body elastoplastic softening bond (docs/physics.md, Eq. 7) as a Taichi function.
 
 Forces are returned as a strain-equivalent g (bond force = k l0 g [N]); the numpy twin is
 ``ti_swdvib.reference.bond_update``.

@@ -10,11 +10,12 @@ import taichi as ti
 from ..state import PRESCRIBED, bind_fields, finite
 from .angle import corner_delta, corner_forces, edge_rotation, wrap_angle
 from .bond import bond_dissipation, bond_update
+from .softening import closure, equivalent_strain, softening_factor, width_across
 
 
 @ti.data_oriented
 class ForcePass:
-    def __init__(self, topo, model, state, effects, law, real, assembly="gather"):
+    def __init__(self, topo, model, state, effects, law, real, assembly="gather", dt=0.0):
         if assembly not in ("gather", "atomic"):
             raise ValueError("assembly must be 'gather' or 'atomic'")
         self.topo, self.model, self.state = topo, model, state
@@ -24,25 +25,39 @@ class ForcePass:
         self.angles = bool(effects.angles)
         self.plasticity = bool(effects.plasticity)
         self.fracture = bool(effects.fracture)
+        # with cell softening the bonds only harden and the cell softens as a whole; with
+        # the paper's regularisation each bond softens to its own eps_f (Eq. 7)
+        self.cell_softening = self.fracture and law.cell_softening
+        self.bond_softening = self.fracture and not self.cell_softening
         self.atomic = assembly == "atomic"
         self.eps_y, self.eps_b, self.alpha = finite(law.eps_y), finite(law.eps_b), float(law.alpha)
         self.eps_theta = finite(law.eps_theta)
+        if self.cell_softening:
+            self.kappa0, self.s0, self.band = float(law.kappa0), float(law.s0), float(law.band)
+            self.c_tr, self.c_1 = float(law.c_tr), float(law.c_1)
+            # the strain over which a cracked bond's compression stiffness comes back
+            self.delta = float(law.kappa0)
+            # the time step, to find a cell's previous configuration (u - dt v) at its onset
+            self.dt = float(dt)
 
     @ti.func
     def _bond_state(self, c):
         """(eps_f, eps_p) of cell c's bonds, read only where an effect needs them."""
         ef = ti.Vector.zero(self.real, self.NB)
         ep = ti.Vector.zero(self.real, self.NB)
-        if ti.static(self.fracture):
+        if ti.static(self.bond_softening):
             ef = self.eps_f[c]
         if ti.static(self.plasticity or self.fracture):
             ep = self.eps_p[c]
         return ef, ep
 
     @ti.func
-    def _kinematics(self, c, nid):
+    def _kinematics(self, c, nid, previous: ti.template()):
         """Cell c now: node positions relative to its node 0 (NV x dim) [m], bond lengths
-        and strains (NB), and with angles the corner angle changes (NC) [rad].
+        and strains (NB), with angles the corner angle changes (NC) [rad], and the
+        reference positions and displacements relative to node 0 (NV x dim) [m].
+        ``previous``: at the previous step's displacements u - dt v instead (the drift of
+        the step just taken undone; prescribed nodes have v = du / dt too).
 
         Reference and displacement differences are taken apart. In f32 the strain is
         (2 D.du + du.du) / (l0 (l + l0)) and each corner change the difference of two
@@ -53,11 +68,16 @@ class ForcePass:
         orientation from the angle sum (one atan2 less).
         """
         X0, u0 = self.X[nid[0]], self.u[nid[0]]
+        if ti.static(previous):
+            u0 = u0 - self.dt * self.v[nid[0]]
         Xr = ti.Matrix.zero(self.real, self.NV, self.dim)
         ur = ti.Matrix.zero(self.real, self.NV, self.dim)
         for a in ti.static(range(1, self.NV)):
             Xr[a, :] = self.X[nid[a]] - X0
-            ur[a, :] = self.u[nid[a]] - u0
+            if ti.static(previous):
+                ur[a, :] = (self.u[nid[a]] - self.dt * self.v[nid[a]]) - u0
+            else:
+                ur[a, :] = self.u[nid[a]] - u0
         x = Xr + ur
         l0 = self.l0[c]
         l = ti.Vector.zero(self.real, self.NB)
@@ -94,27 +114,116 @@ class ForcePass:
                             dth[ci] = corner_delta(a, b, a0, b0)
                     else:
                         dth[ci] = corner_delta(a, b, a0, b0)
-        return x, l, eps, dth
+        return x, l, eps, dth, Xr, ur
+
+    @ti.func
+    def _softening(self, c, alive, Xr, ur, update: ti.template()):
+        """Cell softening state of cell c: (1 - D now, 1 - D before this pass, kappa,
+        whether kappa grew, alive with the softening bit). Past kappa0 for the first time
+        the cell's kappa_f is fixed from its width across the principal direction."""
+        om = 1.0 + 0.0 * self.l0[c][0]
+        om_old = om
+        kap_old = 0.0 * om
+        kap = kap_old
+        grew = False
+        soft_bit = ti.static(self.softening_bit)
+        if alive & ti.static(self.all_alive & ((1 << self.NB) - 1)) != 0:  # bonds left
+            softening = (alive & soft_bit) != 0
+            if softening:
+                kap_old = self.kappa[c]
+                kap = kap_old
+            if ti.static(update):
+                k_now, n = equivalent_strain(Xr, ur, self.c_tr, self.c_1)
+                if k_now > self.kappa0 and k_now > kap_old:
+                    kap = k_now
+                    grew = True
+                    if not softening:
+                        # onset: kappa_f such that a band this cell wide dissipates G_F
+                        w = width_across(Xr, n, self.NV)
+                        kf = self.kappa0 - self.s0 + self.band / w
+                        self.kappa_f[c] = ti.max(kf, self.kappa0)
+                        alive |= soft_bit
+                        kap_old = self.kappa0
+            if (alive & soft_bit) != 0:
+                kf = self.kappa_f[c]
+                om = softening_factor(kap, kf, self.kappa0, self.s0)
+                om_old = softening_factor(kap_old, kf, self.kappa0, self.s0)
+        return om, om_old, kap, grew, alive
+
+    @ti.func
+    def _elastic_energy_before(self, c, nid, ep, alive):
+        """Undamaged elastic energy [J] of cell c at the previous step's displacements,
+        with its bonds' plastic strains ep and the bonds and corners alive in ``alive``:
+        the start of the trapezoid of the dissipation in the step a cell starts to soften
+        (a cell that fails at once, Case I, releases the mean of the two ends). Only what
+        softening takes counts: the bonds' energy above their closure, and the corners."""
+        x, l, eps, dth, Xr, ur = self._kinematics(c, nid, True)
+        l0, k = self.l0[c], self.k[c]
+        w = 0.0 * l0[0]
+        for e in ti.static(range(self.NB)):
+            if (alive >> e) & 1 == 1:
+                el = eps[e] - ep[e]
+                c_, C = closure(el, self.delta)  # what softening takes: el^2 / 2 - C
+                w += k[e] * l0[e] * l0[e] * (0.5 * el * el - C)
+        if ti.static(self.angles):
+            lam = self.lam[c]
+            for ci in ti.static(range(self.NC)):
+                if alive & ti.static(1 << (self.NB + ci)) != 0:
+                    w += 0.5 * lam * dth[ci] * dth[ci]
+        return w
 
     @ti.func
     def _cell(self, c, update: ti.template()):
         """Forces of cell c on its nodes (rows of a NV x dim matrix); updates its state."""
         nid = self.cell_nodes[c]
-        x, l, eps, dths = self._kinematics(c, nid)
+        x, l, eps, dths, Xr, ur = self._kinematics(c, nid, False)
         fs = ti.Matrix.zero(self.real, self.NV, self.dim)
         l0, k = self.l0[c], self.k[c]
         ef, ep = self._bond_state(c)
         alive = self.alive[c]
         alive_in = alive
         plastic_step = False
+        # cell softening: the bonds of a softening cell act between their intact response
+        # and a compression-only closure, weighted by om = 1 - D, its corners with om; w0 is
+        # what a growing D takes from them, which it dissipates. Compressed bonds keep
+        # their stiffness, also once the cell has failed (a crack closes: rock is far
+        # stronger in compression)
+        one = ti.cast(1.0, self.real)
+        om, om_old, kap, grew = one, one, 0.0 * one, False
+        frozen = False
+        failed = False
+        w0 = 0.0 * one
+        if ti.static(self.cell_softening):
+            om, om_old, kap, grew, alive = self._softening(c, alive, Xr, ur, update)
+            frozen = (alive & ti.static(self.softening_bit)) != 0
+            failed = (alive & ti.static((1 << self.NB) - 1)) == 0
         inv_l = ti.Vector.zero(self.real, self.NB)
         for e in ti.static(range(self.NB)):
             i, j = ti.static(self.bond_nodes[e])
             d = x[j, :] - x[i, :]
             inv_l[e] = 1.0 / l[e]
-            g, ep_e, al = bond_update(eps[e], ep[e], (alive >> e) & 1 == 1, ef[e], self.eps_y,
-                                      self.eps_b, self.alpha, self.plasticity, self.fracture,
-                                      update)
+            g, ep_e, al = eps[e], ep[e], (alive >> e) & 1 == 1
+            if ti.static(self.cell_softening):
+                if frozen or failed:
+                    # a softening (or failed) cell's bonds stop hardening: elastic about
+                    # eps_p, between their intact response and closure by om (failed: 0)
+                    el = eps[e] - ep[e]
+                    c_, C = closure(el, self.delta)
+                    o = om
+                    if failed:
+                        o = 0.0 * om
+                    g = o * el + (1.0 - o) * c_
+                    if ti.static(update):
+                        if frozen:
+                            w0 += k[e] * l0[e] * l0[e] * (0.5 * el * el - C)
+                else:
+                    g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self.eps_y,
+                                              self.eps_b, self.alpha, self.plasticity,
+                                              False, update)
+            else:
+                g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self.eps_y,
+                                          self.eps_b, self.alpha, self.plasticity,
+                                          self.fracture, update)
             if ti.static(update and (self.plasticity or self.fracture)):
                 if ep_e != ep[e]:
                     plastic_step = True
@@ -143,16 +252,37 @@ class ForcePass:
                         ok = ((alive >> ba) & 1 == 1) and ((alive >> bb) & 1 == 1) and \
                             ti.abs(dth) <= self.eps_theta * th0[ci]
                         if not ok:
-                            released += 0.5 * lam * dth * dth
+                            if ti.static(self.cell_softening):
+                                released += 0.5 * om * lam * dth * dth
+                            else:
+                                released += 0.5 * lam * dth * dth
                             alive &= ~bit
                             on = False
                 torque = lam * dth
+                if ti.static(self.cell_softening):
+                    if ti.static(update):
+                        if frozen and on:
+                            w0 += 0.5 * lam * dth * dth
+                    torque *= om
                 if not on:
                     torque = 0.0
                 fJ, fK = corner_forces(a, b, torque, inv_l[ba] * inv_l[ba], inv_l[bb] * inv_l[bb])
                 fs[J, :] += fJ
                 fs[K, :] += fK
                 fs[I, :] -= fJ + fK
+        if ti.static(self.cell_softening and update):
+            if frozen:
+                if grew:
+                    w_prev = w0
+                    if (alive_in & ti.static(self.softening_bit)) != 0:
+                        w_prev = self.w0[c]
+                    else:  # the onset: the plastic strains are those of the last step
+                        w_prev = self._elastic_energy_before(c, nid, ep, alive_in)
+                    self.kappa[c] = kap
+                    released += 0.5 * (w_prev + w0) * (om_old - om)
+                    if om <= 0.0:
+                        alive = 0  # the cell has failed: none of its bonds and corners act
+                self.w0[c] = w0
         # stores only where the state changed: most cells of a run are elastic and intact,
         # so the pass writes little besides the force slots
         if ti.static(update and (self.plasticity or self.fracture)):
@@ -161,7 +291,7 @@ class ForcePass:
         if ti.static(update and self.fracture):
             if alive != alive_in:
                 self.alive[c] = alive
-            if ti.static(self.angles and self.fracture):
+            if ti.static(self.fracture):
                 if released != 0.0:
                     self.released[c] += ti.cast(released, ti.f64)
         return fs
@@ -215,22 +345,34 @@ class ForcePass:
     def cell_energies(self):
         """Per cell: stored energy, plastic and fracture dissipation [J] (f64)."""
         for c in range(self.n_cells):
-            x, l, eps, dth = self._kinematics(c, self.cell_nodes[c])
+            x, l, eps, dth, Xr, ur = self._kinematics(c, self.cell_nodes[c], False)
             l0, k = self.l0[c], self.k[c]
             ef, ep = self._bond_state(c)
             alive = self.alive[c]
+            om = ti.f64(1.0)
+            failed = False
+            if ti.static(self.cell_softening):
+                o, o_old, kap, grew, alive = self._softening(c, alive, Xr, ur, False)
+                om = ti.cast(o, ti.f64)
+                failed = (alive & ti.static((1 << self.NB) - 1)) == 0
             stored = ti.f64(0.0)
             plastic = ti.f64(0.0)
             frac = self.released[c]
             for e in ti.static(range(self.NB)):
                 al = (alive >> e) & 1 == 1
                 kl2 = ti.cast(k[e] * l0[e] * l0[e], ti.f64)
-                if al:
-                    el = ti.cast(eps[e] - ep[e], ti.f64)
+                el = ti.cast(eps[e] - ep[e], ti.f64)
+                if ti.static(self.cell_softening):
+                    c_, C = closure(el, ti.cast(self.delta, ti.f64))
+                    if failed:
+                        stored += kl2 * C
+                    elif al:
+                        stored += kl2 * (om * 0.5 * el * el + (1.0 - om) * C)
+                elif al:
                     stored += 0.5 * kl2 * el * el
                 if ti.static(self.plasticity or self.fracture):
                     p, fr = bond_dissipation(ep[e], al, ef[e], self.eps_y, self.eps_b,
-                                             self.alpha, self.fracture)
+                                             self.alpha, self.bond_softening)
                     plastic += kl2 * ti.cast(p, ti.f64)
                     frac += kl2 * ti.cast(fr, ti.f64)
             if ti.static(self.angles):
@@ -238,5 +380,5 @@ class ForcePass:
                 for ci in ti.static(range(self.NC)):
                     if alive & ti.static(1 << (self.NB + ci)) != 0:
                         d = ti.cast(dth[ci], ti.f64)
-                        stored += 0.5 * lam * d * d
+                        stored += om * 0.5 * lam * d * d
             self.cell_energy[c] = ti.Vector([stored, plastic, frac])

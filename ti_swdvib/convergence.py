@@ -1,0 +1,361 @@
+"""What accuracy costs, measured on refinement sequences (``ti-swdvib bench accuracy``).
+
+For each regularization ("cell", the default, and "paper", Eq. 7 per bond as printed):
+- rock_tension at dips 45 and 90 over mesh levels h = 4, 3, 2, 1.5, 1 mm with the tip mesh
+  scaled with them (h_tip ~ h / 3): peak stress, strain at the peak, dissipated fracture
+  energy, and the crack path angle (a line through every cracked cell beyond each tip);
+- the tip-only sequence at h = 2 mm (h_tip 0.7, 0.5, 0.35 mm);
+- the bulk strength (uniaxial_tension with the rock_tension material, no crack) over
+  h = 4 ... 1 mm, against the material's strength f_t;
+- three_point_bending Case II over h_tip = 0.6, 0.45, 0.3, 0.15 mm: peak load and the
+  dissipated energy / (G_F x ligament);
+and, for the default regularization at the default mesh, the loading rate, time step and
+precision one at a time. Each sequence gets a reference extrapolated from its three finest
+levels (Richardson with the observed order, where the differences shrink monotonically;
+else the finest run), and is labelled "converged" only where its two finest levels agree
+within the tolerance. Writes accuracy.csv, accuracy.png (peak vs h, both regularizations)
+and REPORT.md.
+"""
+from __future__ import annotations
+
+import math
+import os
+import platform
+import time
+import warnings
+
+import numpy as np
+
+#: (h, h_tip) [m] of the rock_tension refinement sequence
+LEVELS = ((4e-3, 1.5e-3), (3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4), (1e-3, 3.5e-4))
+TIP_LEVELS = (7e-4, 5e-4, 3.5e-4)          # at h = 2 mm
+BULK_LEVELS = (4e-3, 3e-3, 2e-3, 1.5e-3, 1e-3)
+BEND_TIPS = (6e-4, 4.5e-4, 3e-4, 1.5e-4)
+QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3), (4e-3, 1.5e-3))
+REGULARIZATIONS = ("cell", "paper")
+#: the two finest levels of a sequence within this of each other: "converged" (the
+#: lattice's cell-level onset scatters a peak by +-2-3 % from mesh to mesh without a trend,
+#: so 2 % would call noise a trend; the issue's own objectivity target is 5 %)
+CONVERGED = 0.05
+
+
+def _run(scene, params, precision="f64", dt_safety=None, probe=False):
+    """(run, summary, wall [s]) of one case; with ``probe`` the crack-tip probe records
+    where cells first crack (initiation angles) and the path angles are taken at the end."""
+    from .probes import CrackTipProbe
+    from .scene import load_scene
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t0 = time.perf_counter()
+        run = load_scene(scene, precision=precision, quiet=True, dt_safety=dt_safety, **params)
+        if probe:
+            run.crack_probe = CrackTipProbe.for_run(run)
+            run.crack_probe.attach(run)
+        run.run(progress=False)
+        wall = time.perf_counter() - t0
+    return run, run.summary(), wall
+
+
+def _cost(s, wall):
+    return dict(energy_balance_error=s["energy_balance_error"], cells=s["cells"],
+                steps=s["steps"], wall_s=wall)
+
+
+def _angles(run):
+    """Initiation and path angles [deg from horizontal] at the two tips (NaN: none)."""
+    pr = run.crack_probe
+    init = list(pr.angles()) + [math.nan] * 2
+    path = [r["angle"] for r in pr.path_angles(run.sim.damage())] + [math.nan] * 2
+    return dict(init_tip1=init[0], init_tip2=init[1], path_tip1=path[0], path_tip2=path[1])
+
+
+def _rock_row(reg, dip, h, h_tip, sequence, extra=None, precision="f64", dt_safety=None):
+    params = dict(dip=dip, h=h, h_tip=h_tip, regularization=reg, **(extra or {}))
+    run, s, wall = _run("rock_tension", params, precision, dt_safety, probe=True)
+    return dict(case="rock_tension", sequence=sequence, regularization=reg, dip=dip, h=h,
+                h_tip=h_tip, precision=precision, dt_safety=dt_safety or 0.9,
+                strain_rate=run.scene.params["strain_rate"],
+                peak=s["peak_stress"], strain_at_peak=s["strain_at_peak"],
+                fracture=float(run.history["fracture"][-1]), **_angles(run), **_cost(s, wall))
+
+
+def _rock_material():
+    from .scene import scene_module
+    rock = scene_module("rock_tension").PARAMS
+    return {k: rock[k][0] for k in ("E", "nu", "rho", "thickness", "eps_y", "eps_b", "alpha",
+                                    "G_F")}
+
+
+def _bulk_row(reg, h):
+    mat = _rock_material()
+    run, s, wall = _run("uniaxial_tension", dict(h=h, strain_max=3e-3, regularization=reg, **mat))
+    f_t = run.sim.material.strength
+    return dict(case="bulk_strength", sequence="h", regularization=reg, h=h, peak=s["peak_stress"],
+                strain_at_peak=s["strain_at_peak"], f_t=f_t, peak_over_f_t=s["peak_stress"] / f_t,
+                **_cost(s, wall))
+
+
+def _bend_row(reg, h_tip, quick):
+    """Case II to a load of 2 % of the peak (the crack then crosses most of the ligament):
+    peak load, and the fracture energy over G_F x ligament and over G_F x the crack's
+    length (notch tip to the highest cracked cell)."""
+    extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
+    run, s, wall = _run("three_point_bending", dict(case=2, h_tip=h_tip, regularization=reg,
+                                                    drop=0.02, strain_max=6e-3, **extra))
+    p = run.scene.params
+    lig = p["height"] - p["notch_depth"]
+    m = run.sim.material
+    frac = float(run.history["fracture"][-1])
+    cen = run.sim.points[run.sim.cells].mean(axis=1)
+    cracked = (run.sim.damage() >= 0.5) & (np.abs(cen[:, 0] - p["length"] / 2) < 0.25 * lig)
+    length = float(cen[cracked, 1].max() - p["notch_depth"]) if cracked.any() else math.nan
+    return dict(case="bending", sequence="h_tip", regularization=reg, h_tip=h_tip,
+                peak=s["peak_load"], fracture_over_GF_ligament=frac / (m.G_F * lig * m.thickness),
+                crack_length=length,
+                fracture_over_GF_crack=frac / (m.G_F * length * m.thickness), **_cost(s, wall))
+
+
+def richardson(h, v):
+    """Extrapolated value at h -> 0 and observed order from the three finest (h, v) of a
+    sequence: the order p from the ratio of successive differences (any h ratios, by
+    bisection on p), valid where they shrink monotonically; else (finest value, nan)."""
+    order = np.argsort(h)[:3]
+    if len(order) < 3:
+        return float(v[order[0]]), math.nan
+    (h1, h2, h3), (v1, v2, v3) = np.asarray(h)[order], np.asarray(v)[order]
+    d1, d2 = v2 - v1, v3 - v2
+    if d1 == 0.0:
+        return float(v1), math.inf
+    if d2 == 0.0 or d1 * d2 < 0 or abs(d1) >= abs(d2):
+        return float(v1), math.nan
+
+    def f(p):  # (v3 - v2) / (v2 - v1) = (h3^p - h2^p) / (h2^p - h1^p)
+        return (h3 ** p - h2 ** p) / (h2 ** p - h1 ** p) - d2 / d1
+
+    lo, hi = 1e-3, 10.0
+    if f(lo) * f(hi) > 0:
+        return float(v1), math.nan
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if f(lo) * f(mid) <= 0:
+            hi = mid
+        else:
+            lo = mid
+    p = 0.5 * (lo + hi)
+    c = d1 / (h2 ** p - h1 ** p)
+    return float(v1 - c * h1 ** p), p
+
+
+def _sequences(rows):
+    """Groups of rows that form one refinement sequence, keyed for the report."""
+    keys = {}
+    for r in rows:
+        if r["sequence"] in ("h", "h_tip"):
+            key = (r["case"], r["regularization"], r.get("dip"), r["sequence"])
+            keys.setdefault(key, []).append(r)
+    return keys
+
+
+def _analyse(rows):
+    """Per sequence: the reference, order, spread and "converged"; every row gets its
+    error against its sequence's reference."""
+    out = []
+    for (case, reg, dip, seq), group in _sequences(rows).items():
+        hs = np.array([r["h_tip"] if seq == "h_tip" else r["h"] for r in group])
+        v = np.array([r["peak"] for r in group])
+        ref, p = richardson(hs, v)
+        fine = np.argsort(hs)
+        last = abs(v[fine[0]] / v[fine[1]] - 1) if len(v) > 1 else math.nan
+        for r in group:
+            r["err_peak"] = abs(r["peak"] / ref - 1)
+        out.append(dict(case=case, regularization=reg, dip=dip, sequence=seq,
+                        levels=len(group), reference=ref, order=p,
+                        spread=float(v.max() / v.min() - 1), last_change=last,
+                        converged=bool(last <= CONVERGED)))
+    return out
+
+
+def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]:
+    """Run the refinement sequences and the knobs; writes accuracy.csv, accuracy.png and
+    REPORT.md into ``out``. Returns the rows."""
+    os.makedirs(out, exist_ok=True)
+    levels = QUICK_LEVELS if quick else LEVELS
+    dips = (90.0,) if quick else (45.0, 90.0)
+    regs = REGULARIZATIONS
+    plan = []
+    for reg in regs:
+        for dip in dips:
+            plan += [("rock", reg, dip, h, t, "h") for h, t in levels]
+        if not quick:
+            plan += [("rock", reg, 90.0, 2e-3, t, "h_tip") for t in TIP_LEVELS]
+        plan += [("bulk", reg, h) for h in ((8e-3, 6e-3, 4e-3) if quick else BULK_LEVELS)]
+        plan += [("bend", reg, t) for t in ((1.5e-3, 1e-3) if quick else BEND_TIPS)]
+    if not quick:
+        d = levels[2]
+        plan += [("knob", "cell", 90.0, d, dict(strain_rate=r), "f64", None, f"rate {r}")
+                 for r in (0.4, 0.05)]
+        plan += [("knob", "cell", 90.0, d, {}, "f64", 0.5, "dt 0.5"),
+                 ("knob", "cell", 90.0, d, {}, "f32", None, "f32")]
+    rows = []
+    for i, item in enumerate(plan):
+        kind = item[0]
+        if kind == "rock":
+            _, reg, dip, h, t, seq = item
+            r = _rock_row(reg, dip, h, t, seq)
+        elif kind == "bulk":
+            r = _bulk_row(item[1], item[2])
+        elif kind == "bend":
+            r = _bend_row(item[1], item[2], quick)
+        else:
+            _, reg, dip, (h, t), extra, prec, dt, label = item
+            r = _rock_row(reg, dip, h, t, "knob: " + label, extra, prec, dt)
+        rows.append(r)
+        if progress:
+            print(f"[{i + 1}/{len(plan)}] {r['case']} {r['regularization']} {r['sequence']} "
+                  f"h {r.get('h', float('nan')) * 1e3:.2f} h_tip "
+                  f"{r.get('h_tip', float('nan')) * 1e3:.2f} mm: peak {r['peak']:.5g}, "
+                  f"{r['wall_s']:.1f} s", flush=True)
+    return write_reports(out, rows, levels, quick)
+
+
+def _typed(v):
+    for cast in (int, float):
+        try:
+            return cast(v)
+        except ValueError:
+            pass
+    return {"True": True, "False": False, "": None}.get(v, v)
+
+
+def rewrite(out: str) -> list[dict]:
+    """Rewrite sequences.csv, accuracy.png and REPORT.md from ``out``/accuracy.csv (a
+    finished run), e.g. after changing the convergence tolerance."""
+    import csv
+    with open(os.path.join(out, "accuracy.csv")) as f:
+        rows = [{k: _typed(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+    hs = sorted({r["h"] for r in rows if r["case"] == "rock_tension" and r["sequence"] == "h"},
+                reverse=True)
+    quick = min(hs) > 2e-3
+    levels = QUICK_LEVELS if quick else LEVELS
+    return write_reports(out, rows, levels, quick)
+
+
+def write_reports(out, rows, levels, quick):
+    """Sequences, errors, the CSVs, the plot and REPORT.md of measured rows."""
+    from .bench import _atomic_text, _write_csv
+
+    seqs = _analyse(rows)
+    default = [r for r in rows if r["case"] == "rock_tension" and r["sequence"] == "h"
+               and r["regularization"] == "cell" and r["dip"] == 90.0
+               and r["h"] == levels[min(2, len(levels) - 1)][0]]
+    for r in rows:
+        if r["sequence"].startswith("knob") and default:
+            r["err_vs_default"] = abs(r["peak"] / default[0]["peak"] - 1)
+    _write_csv(os.path.join(out, "accuracy.csv"), rows)
+    _write_csv(os.path.join(out, "sequences.csv"), seqs)
+    _plot(os.path.join(out, "accuracy.png"), rows, seqs)
+    _atomic_text(os.path.join(out, "REPORT.md"), _report(rows, seqs, quick))
+    return rows
+
+
+def _plot(path, rows, seqs):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("rock_tension", 90.0, "h", "rock_tension dip 90: peak stress [MPa]", 1e-6),
+              ("rock_tension", 45.0, "h", "rock_tension dip 45: peak stress [MPa]", 1e-6),
+              ("bulk_strength", None, "h", "bulk strength, no crack [MPa]", 1e-6),
+              ("bending", None, "h_tip", "three-point bending Case II: peak load [kN]", 1e-3)]
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), dpi=110)
+    for ax, (case, dip, seq, title, unit) in zip(axes, panels):
+        for reg, mk in (("cell", "o-"), ("paper", "s--")):
+            sel = sorted((r[seq], r["peak"], r["wall_s"]) for r in rows if r["case"] == case
+                         and r["regularization"] == reg and r["sequence"] == seq
+                         and (dip is None or r.get("dip") == dip))
+            if not sel:
+                continue
+            x = [s[0] * 1e3 for s in sel]
+            ax.plot(x, [s[1] * unit for s in sel], mk, label=f"regularization {reg}")
+            for xi, s in zip(x, sel):
+                ax.annotate(f"{s[2]:.0f}s", (xi, s[1] * unit), fontsize=6,
+                            textcoords="offset points", xytext=(3, 3))
+        if case == "bulk_strength":
+            f_t = [r["f_t"] for r in rows if r["case"] == case]
+            if f_t:
+                ax.axhline(f_t[0] * unit, color="k", lw=0.8, ls=":", label="f_t (cell)")
+        ax.set_xlabel(("h_tip" if seq == "h_tip" else "h") + " [mm]")
+        ax.set_title(title, fontsize=9)
+        ax.invert_xaxis()
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("refinement sequences (labels: wall time)", fontsize=10)
+    fig.tight_layout()
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _f(v, spec=".3g"):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return format(v, spec)
+
+
+def _report(rows, seqs, quick):
+    from .bench import _cpu_model
+
+    L = ["# What accuracy costs: refinement sequences", "",
+         f"Machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs"
+         f"{' (quick grid)' if quick else ''}. f64 unless stated. Each sequence's reference is "
+         "Richardson-extrapolated from its three finest levels (observed order p) where the "
+         "differences shrink monotonically, else its finest run; a sequence is **converged** "
+         f"where its two finest levels agree within {CONVERGED:.0%}.", "",
+         "![peak vs h](accuracy.png)", "", "## Sequences", "",
+         "| case | regularization | dip | sequence | levels | spread (max/min - 1) | "
+         "change at the finest step | reference | order p | converged |",
+         "|" + "---|" * 10]
+    for s in seqs:
+        L.append(f"| {s['case']} | {s['regularization']} | {_f(s['dip'], '.0f')} | "
+                 f"{s['sequence']} | {s['levels']} | {s['spread']:.1%} | "
+                 f"{s['last_change']:.1%} | {s['reference']:.5g} | {_f(s['order'], '.2f')} | "
+                 f"{'yes' if s['converged'] else 'no'} |")
+    L += ["", "## rock_tension", "",
+          "| regularization | dip | sequence | h / h_tip [mm] | peak [MPa] | err vs ref | "
+          "strain at peak | fracture [J] | init angle tips [deg] | path angle tips [deg] | "
+          "balance | cells | wall [s] |", "|" + "---|" * 13]
+    for r in rows:
+        if r["case"] != "rock_tension":
+            continue
+        L.append(f"| {r['regularization']} | {r['dip']:.0f} | {r['sequence']} | "
+                 f"{r['h'] * 1e3:.1f} / {r['h_tip'] * 1e3:.2f} | {r['peak'] / 1e6:.4f} | "
+                 f"{_f(r.get('err_peak', r.get('err_vs_default')), '.2%')} | "
+                 f"{r['strain_at_peak']:.4g} | {r['fracture']:.3f} | "
+                 f"{_f(r['init_tip1'], '.1f')} / {_f(r['init_tip2'], '.1f')} | "
+                 f"{_f(r['path_tip1'], '.1f')} / {_f(r['path_tip2'], '.1f')} | "
+                 f"{r['energy_balance_error']:.1e} | {r['cells']} | {r['wall_s']:.1f} |")
+    L += ["", "(knob rows: error against the default mesh's run of the h sequence.)", "",
+          "## Bulk strength (uniaxial_tension, rock_tension material, no crack)", "",
+          "| regularization | h [mm] | peak [MPa] | peak / f_t | strain at peak | cells | "
+          "wall [s] |", "|" + "---|" * 7]
+    for r in rows:
+        if r["case"] == "bulk_strength":
+            L.append(f"| {r['regularization']} | {r['h'] * 1e3:.1f} | {r['peak'] / 1e6:.3f} | "
+                     f"{r['peak_over_f_t']:.3f} | {r['strain_at_peak']:.4g} | {r['cells']} | "
+                     f"{r['wall_s']:.1f} |")
+    L += ["", "## Three-point bending, Case II", "",
+          "Run to 2 % of the peak load; the crack length is from the notch tip to the highest "
+          "cracked cell (damage >= 0.5).", "",
+          "| regularization | h_tip [mm] | peak load [kN] | fracture / (G_F x ligament) | "
+          "crack length [mm] | fracture / (G_F x crack length) | cells | wall [s] |",
+          "|" + "---|" * 8]
+    for r in rows:
+        if r["case"] == "bending":
+            L.append(f"| {r['regularization']} | {r['h_tip'] * 1e3:.2f} | "
+                     f"{_f((r['peak'] or math.nan) / 1e3, '.1f')} | "
+                     f"{r['fracture_over_GF_ligament']:.3f} | {r['crack_length'] * 1e3:.1f} | "
+                     f"{r['fracture_over_GF_crack']:.3f} | {r['cells']} | {r['wall_s']:.1f} |")
+    return "\n".join(L) + "\n"

@@ -1,0 +1,104 @@
+"""Cell softening (regularization "cell"): the crack band applied per cell, as Taichi
+functions; the numpy twin is ``ti_swdvib.reference.cell_kappa`` / ``softening_factor``.
+
+A cell softens as a whole once its equivalent strain kappa (the largest principal stress of
+the elastic response to its strain, over E') passes kappa0: all its
+bond forces and corner torques are scaled by 1 - D(kappa), with D chosen so that a
+homogeneous uniaxial test sees the stress fall linearly from f_t to 0 at kappa_f, and
+kappa_f so that a band one cell wide across the crack dissipates G_F (docs/physics.md).
+"""
+import taichi as ti
+
+
+@ti.func
+def equivalent_strain(Xr, ur, c_tr, c_1):
+    """Equivalent strain of a triangle's softening onset [-] and its principal direction in
+    the reference configuration (unit 2-vector): the largest principal stress of the
+    isotropic elastic response to the cell's strain, over E' (Rankine in strain units),
+    c_tr tr(E) + c_1 E1 with c_tr = (K2 - mu) / E', c_1 = 2 mu / E'. Uniaxial tension gives
+    the axial strain; compression with free or constrained sides gives <= 0.
+
+    Xr, ur: reference positions and displacements of nodes 1, 2 relative to node 0 (rows
+    of NV x 2 matrices). Green strain from H = grad u (displacement differences, so f32
+    keeps the relative precision of the displacements): E = (H + H^T + H^T H) / 2, zero
+    under rigid rotations.
+    """
+    a0, a1 = Xr[1, 0], Xr[1, 1]
+    b0, b1 = Xr[2, 0], Xr[2, 1]
+    inv_det = 1.0 / (a0 * b1 - a1 * b0)
+    p0, p1 = ur[1, 0], ur[1, 1]
+    q0, q1 = ur[2, 0], ur[2, 1]
+    # H = [du1 du2] [X1 X2]^-1
+    H00 = (p0 * b1 - q0 * a1) * inv_det
+    H10 = (p1 * b1 - q1 * a1) * inv_det
+    H01 = (q0 * a0 - p0 * b0) * inv_det
+    H11 = (q1 * a0 - p1 * b0) * inv_det
+    E00 = H00 + 0.5 * (H00 * H00 + H10 * H10)
+    E11 = H11 + 0.5 * (H01 * H01 + H11 * H11)
+    E01 = 0.5 * (H01 + H10 + H00 * H01 + H10 * H11)
+    half = 0.5 * (E00 - E11)
+    r = ti.sqrt(half * half + E01 * E01)
+    tr = E00 + E11
+    E1 = 0.5 * tr + r
+    kappa = c_tr * tr + c_1 * E1
+    # eigenvector of E1: the larger of (E1 - E11, E01) and (E01, E1 - E00)
+    v = ti.Vector([E1 - E11, E01])
+    w = ti.Vector([E01, E1 - E00])
+    if w.norm_sqr() > v.norm_sqr():
+        v = w
+    n = ti.Vector([1.0 + 0.0 * a0, 0.0 * a0])
+    nn = v.norm_sqr()
+    if nn > 0.0:
+        n = v / ti.sqrt(nn)
+    return kappa, n
+
+
+@ti.func
+def width_across(Xr, n, NV: ti.template()):
+    """Width [m] of the cell along n: the extent of its reference nodes projected on n
+    (node 0 at the origin), i.e. the band a crack normal to n cuts through."""
+    lo = 0.0 * n[0]
+    hi = lo
+    for a in ti.static(range(1, NV)):
+        p = Xr[a, :].dot(n)
+        lo = ti.min(lo, p)
+        hi = ti.max(hi, p)
+    return hi - lo
+
+
+@ti.func
+def softening_factor(kappa, kappa_f, kappa0, s0):
+    """1 - D [-] of a cell at principal strain kappa past kappa0 (0 at and past kappa_f):
+    s0 (kappa_f - kappa) / ((kappa_f - kappa0)(s0 + kappa - kappa0)), which makes the
+    stress f_t (kappa_f - kappa) / (kappa_f - kappa0) in a uniaxial test, the effective
+    (undamaged) stress being f_t + E' (kappa - kappa0) about the frozen plastic strains."""
+    r = 1.0 + 0.0 * kappa
+    if kappa <= kappa0:
+        r = 1.0 + 0.0 * kappa
+    elif kappa < kappa_f:
+        r = s0 * (kappa_f - kappa) / ((kappa_f - kappa0) * (s0 + kappa - kappa0))
+    else:
+        r = 0.0 * kappa
+    return r
+
+
+@ti.func
+def closure(el, delta):
+    """The compression-only response of a cracked bond: (force c [strain units], energy C
+    [strain^2 units]) at elastic strain el, smooth in its stiffness: with x = -el, c = 0 and
+    C = 0 for x <= 0, c = -x^2 / (2 delta), C = x^3 / (6 delta) up to x = delta, then c =
+    -(x - delta / 2), C = x^2 / 2 - delta x / 2 + delta^2 / 6. A bond of a softening cell
+    acts with om el + (1 - om) c (energy om el^2 / 2 + (1 - om) C): tension fades with the
+    cell, compression stays, and no kink in the stiffness at el = 0, which the leapfrog
+    would turn into energy when cracked cells chatter."""
+    x = -el
+    c = 0.0 * el
+    C = 0.0 * el
+    if x > 0.0:
+        if x < delta:
+            c = -x * x / (2.0 * delta)
+            C = x * x * x / (6.0 * delta)
+        else:
+            c = -(x - 0.5 * delta)
+            C = 0.5 * x * x - 0.5 * delta * x + delta * delta / 6.0
+    return c, C
