@@ -1,4 +1,6 @@
-"""Small meshes made without gmsh, for the physics tests."""
+"""Small meshes made without gmsh, for the physics tests (and the exact stable step)."""
+import math
+
 import numpy as np
 
 from ti_swdvib.mesh import Mesh
@@ -47,3 +49,24 @@ def random_cells(m, size=1e-2, seed=0):
         cells.append([k, k + 1, k + 2])
         k += 3
     return Mesh(np.concatenate(pts), np.array(cells))
+
+
+def stiffness_dt(sim) -> float:
+    """Exact stable step 2/omega_max of the linearised lattice at rest (central differences
+    of evaluate_forces; small meshes only). Leaves the simulation at rest."""
+    n = sim.n_nodes
+    K = np.zeros((2 * n, 2 * n))
+    du = 1e-10
+    for k in range(2 * n):
+        u = np.zeros((n, 2))
+        u.flat[k] = du
+        sim.set_displacements(u)
+        fp = sim.evaluate_forces()
+        u.flat[k] = -du
+        sim.set_displacements(u)
+        fm = sim.evaluate_forces()
+        K[:, k] = -(fp - fm).ravel() / (2 * du)
+    sim.set_displacements(np.zeros((n, 2)))
+    m = np.repeat(sim.cal.node_mass, 2)
+    w2 = np.linalg.eigvalsh(0.5 * (K + K.T) / np.sqrt(m[:, None] * m[None, :])).max()
+    return 2.0 / math.sqrt(w2)

@@ -1,33 +1,39 @@
 """Checkpoint and restart: a run killed with SIGKILL and resumed equals the uninterrupted
-run bit for bit; Ctrl-C stops with a checkpoint and a summary saying so."""
+run bit for bit; Ctrl-C stops with a checkpoint and a summary saying so.
+
+The kill points are steps, not wall-clock times: the runner sends itself the signal at the
+first history sample at or after step N when TI_SWDVIB_SIGNAL_AT="KILL@N" / "INT@N"
+(ti_swdvib.scene.SceneRun), after that sample's row and before its checkpoint. The
+reference run takes 13376 steps (samples every 64, checkpoints at 1536, 3072, 4608, ...).
+"""
 import json
+import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-ARGS = ["run", "uniaxial_tension", "--set", "h=5e-3", "--quiet", "--checkpoint-every", "1500"]
+EVERY = 1500
+ARGS = ["run", "uniaxial_tension", "--set", "h=5e-3", "--quiet", "--checkpoint-every", str(EVERY)]
+KILL_AT = 4000  # between two checkpoints (3072 and 4608)
+INT_AT = 6000
 
 
-def _cli(*args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "ti_swdvib.cli", *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+def _cli(*args, signal_at=None):
+    env = {k: v for k, v in os.environ.items() if k != "TI_SWDVIB_SIGNAL_AT"}
+    if signal_at:
+        env["TI_SWDVIB_SIGNAL_AT"] = signal_at
+    return subprocess.Popen([sys.executable, "-m", "ti_swdvib.cli", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_for_checkpoint(proc, folder, n=1, timeout=120):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        if len(list((folder / "checkpoints").glob("ckpt-*.npz"))) >= n:
-            return
-        if proc.poll() is not None:
-            raise AssertionError(f"run ended before a checkpoint: {proc.stderr.read()}")
-        time.sleep(0.05)
-    raise AssertionError("no checkpoint in time")
+def _done(p, timeout=300):
+    out, err = p.communicate(timeout=timeout)
+    return p.returncode, err
 
 
 def _final(folder):
@@ -35,54 +41,84 @@ def _final(folder):
         return {k: z[k] for k in z.files}
 
 
+def _ckpt_steps(folder):
+    return sorted(int(p.stem.split("-")[1]) for p in (folder / "checkpoints").glob("ckpt-*.npz"))
+
+
+def _sample_steps(reference):
+    return np.loadtxt(reference / "history.csv", delimiter=",", skiprows=1, usecols=0).astype(int)
+
+
+def _sample_step(reference, at):
+    """The step of the first history sample at or after step ``at`` of the reference run."""
+    steps = _sample_steps(reference)
+    return int(steps[steps >= at][0])
+
+
+def _periodic_checkpoints(reference, before):
+    """Steps of the checkpoints the run writes before step ``before``: at the first sample
+    EVERY or more steps after the last one."""
+    out, last = [], 0
+    for st in _sample_steps(reference):
+        if st < before and st - last >= EVERY:
+            out.append(int(st))
+            last = st
+    return out
+
+
+def _assert_same_run(out, reference):
+    assert (out / "history.csv").read_bytes() == (reference / "history.csv").read_bytes()
+    a, b = _final(out), _final(reference)
+    assert a.keys() == b.keys() and len(a) >= 5, (a.keys(), b.keys())
+    for k in a:
+        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+    s = json.loads((out / "summary.json").read_text())
+    r = json.loads((reference / "summary.json").read_text())
+    assert s["status"] == "complete" and s["steps"] == r["steps"]
+    assert s["peak_stress"] == r["peak_stress"] and s["stop_reason"] == r["stop_reason"]
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "run"
-    p = _cli(*ARGS, "--out", str(out))
-    assert p.wait(timeout=300) == 0, p.stderr.read()
+    code, err = _done(_cli(*ARGS, "--out", str(out)))
+    assert code == 0, err
+    assert json.loads((out / "summary.json").read_text())["steps"] > 2 * INT_AT  # long enough
     return out
 
 
 def test_sigkill_then_resume_is_bitwise_equal(reference, tmp_path):
     out = tmp_path / "run"
-    p = _cli(*ARGS, "--out", str(out))
-    _wait_for_checkpoint(p, out, n=2)
-    p.send_signal(signal.SIGKILL)
-    p.wait()
+    code, err = _done(_cli(*ARGS, "--out", str(out), signal_at=f"KILL@{KILL_AT}"))
+    assert code == -signal.SIGKILL, (code, err)
     assert not (out / "summary.json").exists()  # a killed run never looks complete
-    r = _cli("resume", str(out), "--quiet")
-    assert r.wait(timeout=300) == 0, r.stderr.read()
-    assert (out / "history.csv").read_bytes() == (reference / "history.csv").read_bytes()
-    a, b = _final(out), _final(reference)
-    assert a.keys() == b.keys()
-    for k in a:
-        assert np.array_equal(a[k], b[k]), k
-    s = json.loads((out / "summary.json").read_text())
-    assert s["status"] == "complete" and s["steps"] == json.loads(
-        (reference / "summary.json").read_text())["steps"]
+    kill = _sample_step(reference, KILL_AT)
+    kept = _periodic_checkpoints(reference, kill)[-2:]  # the last two are kept
+    assert _ckpt_steps(out) == kept and len(kept) == 2, (_ckpt_steps(out), kept)
+    assert kill > kept[-1]  # the steps after the last checkpoint are lost: rerun on resume
+    code, err = _done(_cli("resume", str(out), "--quiet"))
+    assert code == 0, err
+    _assert_same_run(out, reference)
 
 
 def test_two_runs_are_bitwise_equal(reference, tmp_path):
     out = tmp_path / "again"
-    p = _cli(*ARGS, "--out", str(out))
-    assert p.wait(timeout=300) == 0
-    assert (out / "history.csv").read_bytes() == (reference / "history.csv").read_bytes()
-    a, b = _final(out), _final(reference)
-    assert all(np.array_equal(a[k], b[k]) for k in a)
+    code, err = _done(_cli(*ARGS, "--out", str(out)))
+    assert code == 0, err
+    _assert_same_run(out, reference)
 
 
-def test_ctrl_c_stops_with_checkpoint_and_summary(tmp_path):
+def test_ctrl_c_stops_with_checkpoint_and_summary(reference, tmp_path):
     out = tmp_path / "int"
-    p = _cli(*ARGS, "--out", str(out))
-    _wait_for_checkpoint(p, out, n=1)
-    p.send_signal(signal.SIGINT)
-    assert p.wait(timeout=120) == 130
+    code, err = _done(_cli(*ARGS, "--out", str(out), signal_at=f"INT@{INT_AT}"), timeout=120)
+    assert code == 130, (code, err)
     s = json.loads((out / "summary.json").read_text())
-    assert s["status"] == "interrupted" and "checkpoint" in s["stop_reason"]
-    step = int(s["stop_reason"].rsplit("step", 1)[1])
-    assert (out / "checkpoints" / f"ckpt-{step:010d}.npz").exists()
-    assert len(list((out / "checkpoints").glob("ckpt-*.npz"))) <= 2
-    # and it can be resumed to completion
-    r = _cli("resume", str(out), "--quiet")
-    assert r.wait(timeout=300) == 0
-    assert json.loads((out / "summary.json").read_text())["status"] == "complete"
+    step = _sample_step(reference, INT_AT)
+    assert s["status"] == "interrupted" and s["steps"] == step
+    assert s["stop_reason"] == f"interrupted by the user; checkpoint at step {step}"
+    # the last periodic checkpoint and Ctrl-C's (two are kept)
+    assert _ckpt_steps(out) == sorted(set(_periodic_checkpoints(reference, step)[-1:] + [step]))
+    # and it resumes from the Ctrl-C checkpoint to the uninterrupted run's result
+    code, err = _done(_cli("resume", str(out), "--quiet"))
+    assert code == 0, err
+    _assert_same_run(out, reference)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from meshes import grid
+from meshes import grid, stiffness_dt
 from ti_swdvib import InputError, Material, Ramp, Velocity, reference as ref
 from ti_swdvib.geometry import rectangle
 from ti_swdvib.loading import edge_nodes
@@ -14,7 +14,8 @@ from ti_swdvib.simulation import Simulation
 ROCK = Material(E=30e9, nu=0.2, rho=2700, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=100.0)
 
 
-def test_p_wave_arrival_within_3_percent():
+def test_p_wave_arrival_within_1_percent():
+    """Measured: +0.42 % (c_d 3.5e3 m/s, 2.5 mm mesh, half-amplitude arrival at 0.4 m)."""
     L, Hb, h = 0.6, 0.02, 2.5e-3
     mesh = rectangle(L, Hb, h)
     mat = Material(E=30e9, nu=0.2, rho=2700, eps_y=1.0, eps_b=2.0)
@@ -42,10 +43,12 @@ def test_p_wave_arrival_within_3_percent():
     x_mean = X[station, 0].mean()
     c_meas = x_mean / (t_half - 0.5 * rise)  # half amplitude leaves the end at rise/2
     print(f"P wave: measured {c_meas:.1f} m/s, c_d {c:.1f} m/s, error {c_meas / c - 1:+.4f}")
-    assert abs(c_meas / c - 1) < 0.03
+    assert abs(c_meas / c - 1) < 0.01
 
 
 def test_free_vibration_energy_drift():
+    """1e4 undamped steps at the default dt. Measured: largest |E/E0 - 1| 1.6e-9, final
+    balance error 1.6e-13."""
     mesh = grid(12, 24, 0.05, 0.1, jitter=0.25)
     mat = Material(E=30e9, nu=0.2, rho=2700, eps_y=1.0, eps_b=2.0)
     sim = Simulation(mesh, mat, effects=("angles",))
@@ -60,8 +63,8 @@ def test_free_vibration_energy_drift():
         e = sim.energies()
         drift.append((e["kinetic"] + e["stored"]) / E0 - 1)
     assert sim.n_steps == 10_000
-    assert max(abs(d) for d in drift) < 1e-4, drift
-    assert abs(sim.energies()["balance_error"]) < 1e-4
+    assert max(abs(d) for d in drift) < 1e-8, drift
+    assert abs(sim.energies()["balance_error"]) < 1e-11
 
 
 def test_dt_above_critical_and_bad_material_refused():
@@ -81,24 +84,28 @@ def test_dt_above_critical_and_bad_material_refused():
 
 
 def test_critical_dt_is_a_true_bound():
-    """Just above critical the undamped lattice blows up; at 0.95 it stays bounded."""
+    """The exact stable step of the undamped linear lattice is 2/omega_max (from its
+    stiffness matrix): 5 % above it the lattice blows up, 5 % below it stays bounded over
+    2e4 steps; the Gershgorin critical_dt lies below it. Measured: critical_dt / exact =
+    0.695; at 0.95 exact the largest |u| is 5.7e-9 m after 2e4 steps (from 1e-9 m noise),
+    at 1.01 exact already non-finite by step 1000."""
+    import ti_swdvib.simulation as simmod
     mesh = grid(6, 6, 0.01, 0.01, jitter=0.2)
     mat = Material(E=30e9, nu=0.2, eps_y=1.0, eps_b=2.0)
-    base = Simulation(mesh, mat, effects=("angles",))
-    rng = np.random.default_rng(0)
-    u0 = 1e-9 * rng.normal(size=mesh.points.shape)
-    stable = Simulation(mesh, mat, effects=("angles",), dt=0.95 * base.critical_dt)
-    stable.set_displacements(u0)
-    stable.step(20000)
-    assert np.abs(stable.displacements).max() < 1e-7
-    # the Gershgorin bound is conservative but not wildly: twice the step is unstable
-    import ti_swdvib.simulation as simmod
-    crit = base.critical_dt
-    unstable = Simulation(mesh, mat, effects=("angles",), dt=crit)
-    unstable.dt = 2.0 * crit  # bypass the guard on purpose
-    unstable.set_displacements(u0)
+    sim = Simulation(mesh, mat, effects=("angles",))
+    exact = stiffness_dt(sim)
+    assert 0.6 * exact < sim.critical_dt <= exact, sim.critical_dt / exact
+    u0 = 1e-9 * np.random.default_rng(0).normal(size=mesh.points.shape)
+    sim.dt = 0.95 * exact  # above critical_dt: bypass the guard on purpose
+    sim.set_displacements(u0)
+    sim.set_velocities(np.zeros_like(u0))
+    sim.step(20000)
+    assert np.abs(sim.displacements).max() < 2e-8
+    sim.dt = 1.05 * exact
+    sim.set_displacements(u0)
+    sim.set_velocities(np.zeros_like(u0))
     with pytest.raises(simmod.InstabilityError, match="non-finite state at step"):
-        unstable.step(20000)
+        sim.step(20000)
 
 
 def _pull_run(effects, material, steps=2000, damping=0.0, **kw):
@@ -116,7 +123,7 @@ def _pull_run(effects, material, steps=2000, damping=0.0, **kw):
 def exact_math():
     """Runtimes without LLVM fast-math for the test, then back to the default."""
     from ti_swdvib import runtime
-    old = runtime._options["fast_math"]
+    old = runtime.options()["fast_math"]
     runtime.configure(fast_math=False)
     yield
     runtime.configure(fast_math=old)
@@ -134,7 +141,9 @@ def test_effects_off_equal_effects_inert(math_mode, request):
     full = ("angles", "plasticity", "fracture", "damping")
     cases = [
         # (effects off, same physics with the effect compiled in but inert)
-        (("angles", "fracture", "damping"), full, dict(eps_y=3e-3)),            # plasticity
+        # plasticity (with the paper's bond law: with regularization "cell" the bonds
+        # harden past eps_b until their cell softens, so eps_y = eps_b is not inert)
+        (("angles", "fracture", "damping"), full, dict(eps_y=3e-3, regularization="paper")),
         (("angles", "plasticity", "damping"), full, dict(eps_b=math.inf)),      # fracture
         (("angles", "plasticity", "fracture"), full, {}),                       # damping, c = 0
         (("plasticity", "fracture"), ("angles", "plasticity", "fracture"),
@@ -143,7 +152,8 @@ def test_effects_off_equal_effects_inert(math_mode, request):
     if math_mode == "fast":  # the default math: the two effects with their own branches
         cases = cases[:2]
     for off, on, inert in cases:
-        m_off = Material(**{**base, **inert}) if "angles" not in off else Material(**base)
+        m_off = Material(**{**base, **inert}) if "angles" not in off else \
+            Material(**{**base, **{k: v for k, v in inert.items() if k == "regularization"}})
         if "angles" not in off:
             m_on = m_off
         else:
@@ -175,8 +185,11 @@ def test_serial_batches_equal_parallel_launches(math_mode, request):
     if math_mode == "exact":
         request.getfixturevalue("exact_math")
     eff = ("angles", "plasticity", "fracture")
-    par = _pull_run(eff, ROCK, serial_below=0)
-    ser = _pull_run(eff, ROCK, serial_below=10**9)
+    # with fast-math the round-off apart can make another cell fail first, and a failing
+    # cell changes 3 bonds at once: the fast variant compares the paper's bond-level law
+    mat = ROCK if math_mode == "exact" else ROCK.replace(regularization="paper")
+    par = _pull_run(eff, mat, serial_below=0)
+    ser = _pull_run(eff, mat, serial_below=10**9)
     assert par.broken_bonds() == ser.broken_bonds() > 0
     if math_mode == "exact":
         assert np.array_equal(par.displacements, ser.displacements)

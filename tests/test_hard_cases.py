@@ -16,7 +16,7 @@ import warnings
 import numpy as np
 import pytest
 
-from meshes import grid, tensor_cells
+from meshes import grid, stiffness_dt, tensor_cells
 from ti_swdvib import InstabilityError, Material, PiecewiseLinear, Velocity
 from ti_swdvib.geometry import rectangle, slit_specimen
 from ti_swdvib.integrator import critical_dt
@@ -44,7 +44,7 @@ class Balance:
     def add(self, sim):
         e = sim.energies()
         out = e["kinetic"] + e["stored"] + e["plastic"] + e["fracture"] + e["damping"]
-        scale = max(abs(e["external"]) + abs(sim._initial_energy), out)
+        scale = max(abs(e["external"]) + abs(sim.initial_energy), out)
         self.rows.append((scale, e["balance_error"]))
         return e
 
@@ -94,27 +94,6 @@ def signed_areas(sim) -> np.ndarray:
     return 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
 
 
-def stiffness_dt(sim) -> float:
-    """Exact stable step 2/omega_max of the linearised lattice at rest (central differences
-    of evaluate_forces; small meshes only)."""
-    n = sim.n_nodes
-    K = np.zeros((2 * n, 2 * n))
-    du = 1e-10
-    for k in range(2 * n):
-        u = np.zeros((n, 2))
-        u.flat[k] = du
-        sim.set_displacements(u)
-        fp = sim.evaluate_forces()
-        u.flat[k] = -du
-        sim.set_displacements(u)
-        fm = sim.evaluate_forces()
-        K[:, k] = -(fp - fm).ravel() / (2 * du)
-    sim.set_displacements(np.zeros((n, 2)))
-    m = np.repeat(sim.cal.node_mass, 2)
-    w2 = np.linalg.eigvalsh(0.5 * (K + K.T) / np.sqrt(m[:, None] * m[None, :])).max()
-    return 2.0 / math.sqrt(w2)
-
-
 # ------------------------------------------------------------- 1. dt = 0.95 critical
 def test_dt_095_of_critical_for_1e5_loaded_steps():
     """Measured: 1e5 steps (144 cells) through pre-peak, peak (step ~40000) and post-peak
@@ -161,7 +140,7 @@ def test_sliver_cells_pulled_to_failure():
         sim = Simulation(mesh, mat, dt_safety=1.0)
     assert sim.critical_dt < 0.2 * dt_regular
     exact = stiffness_dt(sim)
-    assert 0.5 * exact <= sim.critical_dt <= exact  # a true and not wildly conservative bound
+    assert 0.8 * exact <= sim.critical_dt <= exact  # a true and not wildly conservative bound
     top = pull_setup(sim, Velocity(0.2))
     bal = Balance()
     peak, _, _ = run_to_drop(sim, top, W, chunk=1000, balance=bal)
@@ -217,21 +196,25 @@ def test_poisson_ratio_at_and_below_the_plane_limit(patch_mesh, nu, plane):
         assert mat.mu3 == 0.0 and np.all(sim.cal.lam == 0.0)
     else:
         assert np.all(sim.cal.lam > 0.0)
-    assert abs(E / mat.E_plane - 1) < 0.01, E / mat.E_plane - 1
-    assert abs(nu_eff - mat.nu_plane) < 0.01, (nu_eff, mat.nu_plane)
+    assert abs(E / mat.E_plane - 1) < 0.003, E / mat.E_plane - 1
+    assert abs(nu_eff - mat.nu_plane) < 0.004, (nu_eff, mat.nu_plane)
 
 
 # -------------------------------------------------------------- 4. fragmentation
-def test_fragmentation_at_20_m_per_s():
+@pytest.mark.parametrize("regularization", ["cell", "paper"])
+def test_fragmentation_at_20_m_per_s(regularization):
     """Biaxial expansion of a 10 mm square, Case I: initial velocity field v = rate (x - xc),
     edges (corners left free) prescribed at +-20 m/s (rate 4000 1/s), 288 cells. Measured
     after 10 us (240 steps at dt_safety 0.5): 66 % of the bonds broken, 31 % of the cells
     fully broken, worst |balance| 0.41 %. The error of a bond dropping to zero inside a
     step is O(dt): on a 200-cell version 1.9 % at dt_safety 0.9, 0.46 % at 0.3, 0.16 % at
-    0.1. Fully detached nodes fly ballistically. At 50 m/s 100 % of the bonds break."""
+    0.1. Fully detached nodes fly ballistically. At 50 m/s 100 % of the bonds break.
+    Regularization "cell": whole cells fail (their bonds still resist compression, so the
+    ballistic check is the paper's); the step a cell fails in books the mean of the
+    energies at its two ends."""
     W = 0.01
     mesh = grid(12, 12, W, W, jitter=0.25)
-    sim = Simulation(mesh, ROCK, dt_safety=0.5)
+    sim = Simulation(mesh, ROCK.replace(regularization=regularization), dt_safety=0.5)
     X = mesh.points
     xc = X.mean(axis=0)
     v_edge = 20.0
@@ -253,11 +236,13 @@ def test_fragmentation_at_20_m_per_s():
     assert broken > 0.5, broken  # most bonds (measured 0.66)
     assert (sim.damage() == 1).mean() > 0.25
     assert bal.worst < 0.02, bal.worst
+    if regularization == "cell":
+        return
     # nodes all of whose cells are fully broken carry no force and keep their velocity
     dead = sim.state.alive.to_numpy() == 0
     free = np.ones(sim.n_nodes, bool)
     free[np.unique(mesh.cells[~dead].ravel())] = False
-    free &= sim._bc_kind.sum(axis=1) == 0
+    free &= sim.free_components().all(axis=1)
     assert free.sum() > 0
     assert np.all(sim.internal_forces()[free] == 0.0)
     v1 = sim.velocities[free]
@@ -363,9 +348,11 @@ def test_compression_to_5_percent_with_fracture_and_inverted_cells():
 def test_inverted_cell_forces_are_minus_energy_gradient():
     """One free triangle, mirrored through an edge (bonds at rest, corners at -2 theta0),
     pushed past that edge, and exactly degenerate: forces finite and = -grad W (central
-    differences, rel. 1e-8); free dynamics from the mirrored state conserve energy to 1e-5.
-    Measured: the mirrored cell is metastable (its area never changes sign): the corner
-    energy lambda (2 theta0)^2 / 2 stays trapped by the bonds."""
+    differences, rel. 1e-8; measured 4.6e-10 mirrored, 4e-11 inverted and collinear); free
+    dynamics from the mirrored state conserve energy to 3e-5 (measured: worst |balance|
+    1.35e-5 over 1e4 steps, an oscillation of the leapfrog in a cell far from linear, no
+    drift: 1.5e-5 over 3e4). The mirrored cell is metastable (its area never changes sign):
+    the corner energy lambda (2 theta0)^2 / 2 stays trapped by the bonds."""
     mesh = Mesh(np.array([[0.0, 0.0], [1e-2, 0.0], [3e-3, 8e-3]]), np.array([[0, 1, 2]]))
     sim = Simulation(mesh, ELASTIC, effects=("angles",))
 
@@ -379,7 +366,7 @@ def test_inverted_cell_forces_are_minus_energy_gradient():
         sim.set_displacements(u)
         f = sim.internal_forces()
         assert np.all(np.isfinite(f)) and math.isfinite(sim.energies()["stored"])
-        h = 1e-9
+        h = 3e-8  # at 1 nm the difference of the energies is round-off: 1.5e-8
         fd = np.zeros_like(u)
         for i in range(3):
             for d in range(2):
@@ -387,21 +374,23 @@ def test_inverted_cell_forces_are_minus_energy_gradient():
                 up[i, d] += h
                 um[i, d] -= h
                 fd[i, d] = -(stored(up) - stored(um)) / (2 * h)
-        assert np.abs(fd - f).max() < 1e-6 * np.abs(f).max(), (uy, fd, f)
+        assert np.abs(fd - f).max() < 1e-8 * np.abs(f).max(), (uy, fd, f)
     u = np.zeros((3, 2))
     u[2, 1] = -16e-3
     sim.set_displacements(u)
     sim.set_velocities(np.zeros((3, 2)))  # registers E_0 (see test_set_displacements...)
-    areas = []
+    areas, worst = [], 0.0
     for _ in range(100):
         sim.step(100)
-        assert abs(sim.energies()["balance_error"]) < 1e-4
+        worst = max(worst, abs(sim.energies()["balance_error"]))
         areas.append(signed_areas(sim)[0])
+    assert worst < 3e-5, worst
     assert max(areas) < 0  # stays inverted
 
 
 # ---------------------------------------------------------------- 7. edge crack
-def test_edge_crack_grows_from_the_inner_tip():
+@pytest.mark.parametrize("regularization", ["cell", "paper"])
+def test_edge_crack_grows_from_the_inner_tip(regularization):
     """Slit from outside the left edge to x = 8 mm (one inner tip), pulled at 0.5 m/s.
     Measured: first broken cell 0.14 mm from the tip, 43 broken cells from x = 7.9 mm across
     the ligament to x = 19.3 mm (W = 20 mm), nothing at the mouth; peak 2.7 MPa, 1200 steps,
@@ -411,7 +400,7 @@ def test_edge_crack_grows_from_the_inner_tip():
                          refine_radius=1.5e-3)
     assert mesh.tips.shape == (1, 2) and np.allclose(mesh.tips[0], [0.008, 0.02])
     tip = mesh.tips[0]
-    sim = Simulation(mesh, PAPER_ROCK)
+    sim = Simulation(mesh, PAPER_ROCK.replace(regularization=regularization))
     top = pull_setup(sim, Velocity(0.5))
     c = mesh.centroids()
     first = None
@@ -428,7 +417,8 @@ def test_edge_crack_grows_from_the_inner_tip():
         if sim.broken_bonds() > 0 and s < 0.2 * peak:
             break
         assert sim.n_steps < 20_000
-    broken = c[sim.damage() > 0]
+    # cracked cells (with "cell", the cells softening a little at the mouth's corner are not)
+    broken = c[sim.damage() > (0.0 if regularization == "paper" else 0.5)]
     assert first < 2 * h_tip, first
     assert broken[:, 0].min() > tip[0] - h_tip  # not at the mouth / slit flanks
     assert broken[:, 0].max() > W - 2 * h  # through the ligament
@@ -439,7 +429,9 @@ def test_edge_crack_grows_from_the_inner_tip():
 @pytest.mark.slow
 def test_rock_tension_dip0_peak_above_dip90():
     """Coarse rock_tension (h 5 mm, h_tip 2 mm). Measured: peak 3.17 MPa at dip 0 vs
-    2.27 MPa at dip 90 (x1.40), both to the post-peak drop, balance <= 0.14 %; 7-19 s."""
+    2.27 MPa at dip 90 (x1.40), both to the post-peak drop, balance <= 0.14 %; 7-19 s.
+    The ordering over dips 0, 45, 90 runs by default on the sweep's coarse mesh
+    (tests/test_sweep.py)."""
     kw = dict(h=5e-3, h_tip=2e-3, refine_radius=2e-3, strain_rate=0.2, quiet=True)
     peaks = {}
     for dip in (0.0, 90.0):
@@ -503,7 +495,9 @@ def test_fully_broken_cell_inside_a_loaded_lattice():
     net of it: worst 0.99 % (Case I breaks, as in the 0.95-dt case)."""
     W, H = 0.01, 0.02
     mesh = grid(8, 16, W, H, jitter=0.2)
-    sim = Simulation(mesh, ROCK)
+    # the paper's bond bookkeeping (a failed cell of regularization "cell" still resists
+    # compression: tests/test_forces.py checks it against the numpy reference)
+    sim = Simulation(mesh, ROCK.replace(regularization="paper"))
     c = mesh.centroids()
     dead = int(np.argmin(np.linalg.norm(c - [W / 2, H / 2], axis=1)))
     alive = sim.state.alive.to_numpy()
@@ -623,7 +617,7 @@ def test_set_displacements_initial_energy_is_booked():
     assert abs(sim.energies()["balance_error"]) < 1e-4
 
 
-# -------------------------------------------------------------- f32 (slow, last)
+# ------------------------------------------------ f32 (last: its own runtime)
 def _f32_free_vibration(amp, steps):
     """Elastic free vibration in f32 with zero linear and angular momentum: returns the
     largest |E/E0 - 1| over the run."""
@@ -647,13 +641,21 @@ def _f32_free_vibration(amp, steps):
     return float(np.abs(drift).max())
 
 
+def test_f32_free_vibration_1e5_steps():
+    """The default suite's f32 run: 1e5 steps of the vibration below at 1 m/s. Measured
+    largest drift 8.6e-6 (4.0e-6 at 0.01 m/s); ~3 s. The cancelling forms of the f32 bug
+    drifted by orders of magnitude more."""
+    drift = _f32_free_vibration(1.0, 100_000)
+    assert drift < 3e-5, drift
+
+
 @pytest.mark.slow
 def test_f32_long_free_vibration_at_fracture_strains():
     """1e6 f32 steps, 64 cells, vibration strain ~1.6e-3 (1 m/s): measured largest drift
     |E/E0 - 1| = 9.6e-6 (f64: 5e-8); ~12 s. Before strains and corner changes were taken
     from displacement differences (physics/forces.py _kinematics) it was 3.2 %."""
     drift = _f32_free_vibration(1.0, 1_000_000)
-    assert drift < 1e-4, drift
+    assert drift < 3e-5, drift
 
 
 @pytest.mark.slow
@@ -661,7 +663,7 @@ def test_f32_long_free_vibration_small_amplitude():
     """The same at 0.01 m/s (strain ~2e-5), where the cancelling forms heated the lattice
     to E/E0 = 457: measured 6.4e-6 now."""
     drift = _f32_free_vibration(0.01, 1_000_000)
-    assert drift < 1e-4, drift
+    assert drift < 3e-5, drift
 
 
 @pytest.mark.slow

@@ -1,4 +1,5 @@
-"""The quasi-static loading strategy: peak within 1 % of a run four times slower (slow)."""
+"""The quasi-static loading strategy: peak within 1 % of a run four times slower (slow; its
+cheap twin on the coarse sweep mesh runs by default, tests/test_sweep.py)."""
 import pytest
 
 from ti_swdvib import load_scene

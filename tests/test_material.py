@@ -1,19 +1,18 @@
-"""Material validation and the per-cell calibration of PHYSICS.md."""
+"""Material validation and the per-cell calibration of docs/physics.md."""
 import math
-import time
 
 import numpy as np
 import pytest
 
 from meshes import grid
-from ti_swdvib import Effects, InputError, Material
+from ti_swdvib import Effects, InputError, Material, Velocity
 from ti_swdvib.material import calibrate
 from ti_swdvib.simulation import Simulation
 
 
 def test_calibration_formulas_on_one_cell():
     mat = Material(E=40e9, nu=0.2, rho=2400, thickness=0.01, eps_y=1e-3, eps_b=2e-3, alpha=0.2,
-                   G_F=45.0)
+                   G_F=45.0, regularization="paper")
     pts = 0.5 * np.array([[0.0, 0.0], [1e-3, 0.0], [0.2e-3, 0.8e-3]])
     cal = calibrate(mat, pts, np.array([[0, 1, 2]]))
     V = 0.25 * 0.5 * 1e-3 * 0.8e-3
@@ -56,22 +55,43 @@ def test_effects_parse_and_compile_out():
     assert hasattr(full.model, "theta0") and hasattr(full.model, "eps_f")
 
 
-def _rate(sim, n=40):
-    sim.step(5)
-    best = math.inf
-    for _ in range(3):
-        t = time.perf_counter()
-        sim.step(n)
-        best = min(best, time.perf_counter() - t)
-    return sim.n_cells * n / best
+@pytest.fixture(params=["fast", "exact"])
+def math_mode(request):
+    """The default fast-math runtime, then one without it (back to the default after)."""
+    from ti_swdvib import runtime
+    old = runtime.options()["fast_math"]
+    if request.param == "exact":
+        runtime.configure(fast_math=False)
+    yield request.param
+    runtime.configure(fast_math=old)
 
 
-def test_disabled_effects_cost_nothing():
-    """Bonds only must step clearly faster than the full set (the corner atan2s dominate)."""
-    from ti_swdvib.geometry import rectangle
-    mesh = rectangle(0.05, 0.1, 1e-3)
-    mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=2e-3, G_F=100.0)
-    full = _rate(Simulation(mesh, mat, effects=("angles", "plasticity", "fracture")))
-    bonds = _rate(Simulation(mesh, mat, effects=()))
-    print(f"cells {mesh.n_cells}: full {full:.3g}, bonds only {bonds:.3g} cell-steps/s")
-    assert bonds > 1.3 * full
+def test_bonds_only_allocates_no_effect_field_and_steps_as_the_inert_full_set(math_mode):
+    """What compiling every effect out guarantees (how much faster it steps is measured by
+    ``ti-swdvib bench speed``, not here): none of their fields exists, and a pull steps as
+    the full set with every effect made inert (lambda = 0 at nu = 1/3, eps_y = eps_b = inf):
+    bit for bit without fast-math; with it (the default) to round-off, as LLVM may contract
+    the two programs differently."""
+    mesh = grid(8, 16, 0.01, 0.02, jitter=0.2, seed=3)
+    inert = Material(E=30e9, nu=1 / 3, eps_y=math.inf, eps_b=math.inf)
+    sims = {}
+    for name, eff in (("bonds", ()), ("full", ("angles", "plasticity", "fracture"))):
+        sim = Simulation(mesh, inert, effects=eff)
+        X = mesh.points
+        sim.fix(X[:, 1] == 0, "y")
+        sim.fix(np.argmin(X[:, 0] + X[:, 1]), "x")
+        sim.prescribe(X[:, 1] == X[:, 1].max(), Velocity(2.0), components="y")
+        sim.step(2000)
+        sims[name] = sim
+    bonds, full = sims["bonds"], sims["full"]
+    for f in ("eps_f", "theta0", "lam"):
+        assert not hasattr(bonds.model, f) and hasattr(full.model, f), f
+    assert np.all(full.cal.lam == 0.0)
+    a, b = bonds.displacements, full.displacements
+    assert np.abs(a).max() > 1e-6  # it moved (2000 steps at 2 m/s)
+    if math_mode == "exact":
+        assert np.array_equal(a, b) and np.array_equal(bonds.velocities, full.velocities)
+        assert bonds.energies() == full.energies()
+    else:
+        assert np.abs(a - b).max() <= 1e-12 * np.abs(b).max()
+    assert full.broken_bonds() == 0 and not full.bond_states()["eps_p"].any()

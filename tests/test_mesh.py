@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ti_swdvib.errors import InputError, MeshError
-from ti_swdvib.mesh import Mesh, _hilbert_index, _morton_index
+from ti_swdvib.mesh import Mesh, hilbert_index, morton_index
 
 
 def grid(nx=2, ny=2, size=2.0):
@@ -168,7 +168,7 @@ def test_other_invalid_inputs():
 @pytest.mark.parametrize("suffix", [".vtu", ".msh", ".xdmf"])
 def test_write_read_round_trip(tmp_path, suffix):
     if suffix == ".xdmf":
-        pytest.importorskip("h5py")  # meshio's XDMF writer imports it even for inline XML
+        import h5py  # noqa: F401  a test dependency: meshio's XDMF writer imports it
     pts, cells = grid(3, 2, 1.5)
     m = Mesh(pts, cells)
     path = tmp_path / f"square{suffix}"
@@ -284,19 +284,19 @@ def test_nodes_where_and_boundary(square):
 
 
 # ------------------------------------------------------------- renumbering
-def test_hilbert_index_is_a_continuous_bijection():
+def testhilbert_index_is_a_continuous_bijection():
     n = 8
     ix, iy = np.meshgrid(np.arange(n), np.arange(n))
-    d = _hilbert_index(ix.ravel(), iy.ravel(), bits=3)
+    d = hilbert_index(ix.ravel(), iy.ravel(), bits=3)
     np.testing.assert_array_equal(np.sort(d), np.arange(n * n))
     pos = np.empty((n * n, 2), int)
     pos[d] = np.column_stack([ix.ravel(), iy.ravel()])
     steps = np.abs(np.diff(pos, axis=0)).sum(axis=1)
     assert np.all(steps == 1)  # consecutive curve points are grid neighbours
-    m = _morton_index(ix.ravel(), iy.ravel())
+    m = morton_index(ix.ravel(), iy.ravel())
     np.testing.assert_array_equal(np.sort(m), np.arange(n * n))
-    assert _morton_index(np.array([1]), np.array([0]))[0] == 1
-    assert _morton_index(np.array([0]), np.array([1]))[0] == 2
+    assert morton_index(np.array([1]), np.array([0]))[0] == 1
+    assert morton_index(np.array([0]), np.array([1]))[0] == 2
 
 
 @pytest.mark.parametrize("order", ["hilbert", "morton"])

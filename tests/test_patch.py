@@ -40,8 +40,10 @@ def effective_moduli(mesh, mat, strain=1e-4):
 @pytest.mark.parametrize("plane", ["stress", "strain"])
 @pytest.mark.parametrize("nu", [0.0, 0.1, 0.2, 0.25])
 def test_patch_E_and_nu(mesh, nu, plane):
+    """Measured (744-cell gmsh mesh): E within -0.17 % (plane strain, nu 0.25) to +0.10 %,
+    nu_plane within +0.0024 (plane strain, nu 0.25; 1e-4 at nu = 0)."""
     mat = Material(E=30e9, nu=nu, plane=plane, eps_y=1.0, eps_b=2.0)
     E, nu_eff = effective_moduli(mesh, mat)
     print(f"plane {plane} nu {nu}: E err {E / mat.E_plane - 1:+.4f}, nu {nu_eff:.4f} vs {mat.nu_plane:.4f}")
-    assert abs(E / mat.E_plane - 1) < 0.02
-    assert abs(nu_eff - mat.nu_plane) < 0.02
+    assert abs(E / mat.E_plane - 1) < 0.003
+    assert abs(nu_eff - mat.nu_plane) < 0.004

@@ -24,7 +24,10 @@ ELASTIC = Material(E=30e9, nu=0.2, eps_y=1.0, eps_b=2.0)
 @pytest.fixture(scope="module")
 def sim():
     """A 4 x 4 grid (32 cells) with the fracture effect; each test sets its own state."""
-    return Simulation(grid(NX, NY, W, H), Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=2e-3))
+    # the paper's bond-level law: the states below break single bonds by hand (with
+    # regularization "cell" bonds fail only with their cell, and still resist compression)
+    return Simulation(grid(NX, NY, W, H), Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=2e-3,
+                                                   regularization="paper"))
 
 
 def set_state(sim, broken=None, u=None):
@@ -89,7 +92,8 @@ def test_magnified_displacement_moves_the_drawing(sim):
     assert tuple(img0[left]) != (255, 255, 255) and tuple(img[left]) == (255, 255, 255)
     assert tuple(img[r.pixel_of(0.3 * W, 0.5 * H)]) != (255, 255, 255)
     # clipped to the viewport: nothing is drawn over the colour-bar band
-    band = img[r._bar[2]:r._bar[3], r.width - r.bar_band:r._bar[0] - 2]
+    bx0, _, by0, by1 = r.colorbar_box
+    band = img[by0:by1, r.width - r.bar_band:bx0 - 2]
     assert (band == 255).all()
     set_state(sim)
 

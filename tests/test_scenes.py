@@ -86,12 +86,13 @@ def test_rock_tension_dip90_peak_and_post_peak_drop():
 
 
 def test_precracked_plate_residual_strain_matches_the_bonds():
+    """Measured: residual strain +2.2 % from what the bonds' plastic strains give."""
     run = load_scene("precracked_plate", h=8e-3, h_tip=2e-3, quiet=True)
     assert "fracture" not in run.sim.effects.names
     assert run.run(progress=False) == "load path complete"
     s = run.summary()
     assert s["residual_strain"] > 0
-    assert abs(s["residual_strain"] / s["residual_strain_bonds"] - 1) < 0.2
+    assert abs(s["residual_strain"] / s["residual_strain_bonds"] - 1) < 0.05
     assert s["energy_balance_error"] < 0.02
 
 

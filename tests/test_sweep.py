@@ -70,7 +70,7 @@ def test_dip_sweep_writes_results_and_pictures(local):
         assert r["status"] == t["status"] == "complete"
         assert t["peak_stress"] == r["peak_stress"] and 1e6 < r["peak_stress"] < 1e7
         assert r["cells"] > 100 and r["steps"] > 1000 and r["wall_s"] > 0
-        assert abs(r["energy_balance_error"]) < 0.05 and r["error"] == ""
+        assert abs(r["energy_balance_error"]) < 0.01 and r["error"] == ""
         s = json.loads((out / r["case"] / "summary.json").read_text())
         assert s["peak_stress"] == r["peak_stress"] and s["params"]["dip"] == float(r["dip"])
         for f in ("history.csv", "mesh.vtu", "final_state.npz", "break_steps.npz", "sweep_case.json"):
@@ -86,6 +86,32 @@ def test_dip_sweep_writes_results_and_pictures(local):
     assert not [p for p in out.rglob(".*")]  # no temporary files left
     z = np.load(out / "dip=90" / "break_steps.npz")
     assert z["first_broken_step"].shape == (rows[2]["cells"],) and (z["first_broken_step"] >= 0).any()
+
+
+def test_peak_stress_falls_as_the_dip_rises(local):
+    """Peak-vs-dip ordering only (the values belong to the scene): a pre-crack along the
+    load (dip 0) weakens the specimen least, one across it (dip 90) most."""
+    _, rows = local
+    peaks = [r["peak_stress"] for r in rows]  # dips 0, 45, 90
+    assert peaks[0] > peaks[1] > peaks[2], peaks
+    assert peaks[0] > 1.1 * peaks[2], peaks
+
+
+def test_default_rate_is_quasi_static_on_the_coarse_mesh(local):
+    """The cheap twin of tests/test_loading_strategy.py (slow, default mesh): the dip-90
+    case of the sweep at the default strain rate and the same run four times slower agree
+    on the peak within 1 %. Measured: 0.48 % (1.617 vs 1.609 MPa, 520 cells, 8288 vs
+    30625 steps)."""
+    from ti_swdvib import load_scene
+    from ti_swdvib.scene import scene_module
+    _, rows = local
+    fast = rows[2]
+    assert fast["dip"] == 90
+    rate = scene_module("rock_tension").PARAMS["strain_rate"][0]
+    slow = load_scene("rock_tension", dip=90, strain_rate=rate / 4, quiet=True, **COARSE)
+    assert "post-peak drop" in slow.run(progress=False)
+    p_slow = slow.summary()["peak_stress"]
+    assert abs(fast["peak_stress"] / p_slow - 1) < 0.01, (fast["peak_stress"], p_slow)
 
 
 def test_rerun_does_nothing_new_and_dry_run_lists_the_cases(local, capsys, tmp_path):
@@ -143,7 +169,7 @@ def test_failing_case_is_recorded_and_the_others_finish(tmp_path):
 
 
 def test_dask_local_cluster_gives_the_same_bits(local, tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a test dependency (the test extra): fails, not skips, without it
     _, rows = local
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None) as cluster:

@@ -129,7 +129,7 @@ def synchronous_velocity(v_half, f, inv_mass, dt, c=0.0):
 def cell_stiffness_rows(points, cells, cal, angles=True):
     """Gershgorin row sums sum_s |K_rs| per node DOF (n,2) of the reference stiffness.
 
-    Bonds contribute k n n^T blocks, corners lambda g g^T with g = d theta / d x (PHYSICS.md).
+    Bonds contribute k n n^T blocks, corners lambda g g^T with g = d theta / d x (docs/physics.md).
     """
     x = points[cells]
     rows = np.zeros((len(cells), 3, 2))

@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError, MeshError
 
-__all__ = ["Mesh"]
+__all__ = ["Mesh", "hilbert_index", "morton_index"]
 
 # Lower-dimensional boundary/marker elements that mesh files often carry next
 # to the triangles; they carry no material, so reading ignores them.
@@ -68,8 +68,10 @@ def _group_equal_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return order, same
 
 
-def _hilbert_index(ix: np.ndarray, iy: np.ndarray, bits: int = _CURVE_BITS) -> np.ndarray:
-    """Hilbert-curve index of integer grid coordinates in ``[0, 2**bits)`` (vectorized)."""
+def hilbert_index(ix: np.ndarray, iy: np.ndarray, bits: int = _CURVE_BITS) -> np.ndarray:
+    """Hilbert-curve index of integer grid coordinates in ``[0, 2**bits)`` (vectorized):
+    a bijection onto ``[0, 4**bits)`` whose consecutive indices are grid neighbours (the
+    order ``Mesh.renumber("hilbert")`` sorts nodes and cells by)."""
     x = np.asarray(ix, dtype=np.int64).copy()
     y = np.asarray(iy, dtype=np.int64).copy()
     n = np.int64(1) << bits
@@ -89,8 +91,9 @@ def _hilbert_index(ix: np.ndarray, iy: np.ndarray, bits: int = _CURVE_BITS) -> n
     return d
 
 
-def _morton_index(ix: np.ndarray, iy: np.ndarray, bits: int = _CURVE_BITS) -> np.ndarray:
-    """Morton (Z-order) index of integer grid coordinates in ``[0, 2**bits)`` (vectorized)."""
+def morton_index(ix: np.ndarray, iy: np.ndarray, bits: int = _CURVE_BITS) -> np.ndarray:
+    """Morton (Z-order) index of integer grid coordinates in ``[0, 2**bits)`` (vectorized):
+    the bits of x and y interleaved, x in the lowest (``Mesh.renumber("morton")``)."""
 
     def spread(v: np.ndarray) -> np.ndarray:
         # Insert a zero bit between consecutive bits (16 -> 32 bits).
@@ -583,7 +586,7 @@ class Mesh:
         ``"morton"``) over the bounding box; cells are sorted by the curve
         index of their centroid.  Geometry and metadata (tips, crack) are kept.
         """
-        funcs = {"hilbert": _hilbert_index, "morton": _morton_index}
+        funcs = {"hilbert": hilbert_index, "morton": morton_index}
         if order not in funcs:
             raise InputError("order", f"must be 'hilbert' or 'morton' (got {order!r})")
         curve = funcs[order]

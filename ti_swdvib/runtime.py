@@ -26,6 +26,11 @@ def configure(fast_math: bool | None = None):
         _options["fast_math"] = bool(fast_math)
 
 
+def options() -> dict:
+    """The options runtimes are started with (a copy): ``{"fast_math": bool}``."""
+    return dict(_options)
+
+
 def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = None) -> int:
     """Initialise Taichi for (arch, precision) if it is not already; returns the epoch."""
     import taichi as ti
