@@ -2,12 +2,20 @@
 
 A 100 mm x 100 mm plate with a central horizontal 50 mm pre-crack (a thin slit,
 ``crack_width`` wide, refined tips). The bottom edge is held in y (its left-most node also
-in x); the top edge follows the piecewise-linear path of Fig. 6b in pseudo-time T:
-strain 0 -> ``strain_peak`` over T = 0..10, back to 0 over T = 10..20; real time
-t = T x ``time_scale``. No fracture is simulated (bonds harden without limit).
+in x); the top edge follows the path of Fig. 6b in pseudo-time T: strain 0 at T = 0,
+``strain_4`` (0.00108) at T = 4, ``strain_peak`` (0.003) at T = 10, back to 0 at T = 20;
+real time t = T x ``time_scale``. The path goes through these four points exactly, at a
+constant rate between them, but its velocity never jumps (a jump launches a stress wave:
+a dynamic start, a stress drop at the reversal): it starts from rest and changes rate by a
+half-cosine blend over ``blend`` lowest-mode periods centred on T = 4 and T = 10
+(:class:`~ti_swdvib.loading.SmoothPiecewise`). No fracture is simulated (bonds harden
+without limit).
 
 Columns: stress = top reaction / (width x thickness) [Pa], strain = top displacement /
-height [-], load_progress = T / 20. Summary: ``residual_strain``, the strain at which the
+height [-], load_progress = T / 20, pseudo_time = T [-], crack_opening = the opening of the
+pre-crack at its centre [m] (upper minus lower slit face displacement in y, interpolated at
+x = width / 2; Fig. 7b-d). Summary: ``strain_at_T4`` and ``strain_at_T10`` (interpolated
+from the history), ``crack_opening_max``, ``residual_strain``, the strain at which the
 stress returns to zero on the unloading branch, and ``residual_strain_bonds``, its
 bond-level prediction by the reciprocal theorem: unloading is elastic about the bonds'
 plastic strains eps_p, which act as nodal loads k l0 eps_p dl/du; with the top reaction
@@ -35,16 +43,24 @@ Parameters (name: default [unit] meaning):
     thickness: 1.0 [m] out-of-plane thickness
     eps_y: 1e-3 [-] bond yield strain
     alpha: 0.2 [-] hardening slope / elastic slope
+    plane: stress [-] plane stress or plane strain
+    f_t: None [Pa] lab tensile strength: eps_y and eps_b are scaled (ratio kept) so the lattice has it at any h
+    regularization: cell [-] cell (a cell softens as a whole past its peak; mesh-objective) or paper (Eq. 7 per bond)
+    eps_theta: None [-] corner-angle strain at which a corner fails, fraction of its angle (None: never on its own)
+    gamma_N: 0.33 [-] gamma/N of Eq. 7 (regularization paper)
+    strain_4: 1.08e-3 [-] strain at pseudo-time 4
     strain_peak: 3e-3 [-] strain at pseudo-time 10
     time_scale: 1.2e-4 [s] real seconds per unit of pseudo-time (each half of the path then
         lasts about 50 wave transits of the plate)
+    blend: 2.0 [-] width of each velocity blend, in periods of the lowest axial mode
+        4 height / c_wave (at most 2 units of pseudo-time)
     damping: 0.5 [-] damping c as a fraction of the lowest axial frequency pi c_wave / (2 H)
 
 Effects: angles, plasticity, damping (no fracture).
 """
 import numpy as np
 
-from ti_swdvib.loading import PiecewiseLinear, edge_nodes
+from ti_swdvib.loading import SmoothPiecewise, edge_nodes
 from ti_swdvib.scene import (
     Real, Scene, axial_frequency, material_of, material_params, uniaxial_supports, validate)
 
@@ -56,10 +72,15 @@ PARAMS = {
     "h": (4e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (1e-3, "m", "mesh size at the pre-crack tips", Real(1e-5, 1.0)),
     **material_params(E=40e9, rho=2400.0, eps_y=1e-3, alpha=0.2),
+    "strain_4": (1.08e-3, "-", "strain at pseudo-time 4", Real(0.0, 0.1)),
     "strain_peak": (3e-3, "-", "strain at pseudo-time 10", Real(0.0, 0.1, open_lo=True)),
     "time_scale": (1.2e-4, "s", "real seconds per unit of pseudo-time", Real(0.0, None, open_lo=True)),
     "damping": (0.5, "-", "damping c / lowest axial frequency", Real(0.0, 10.0)),
+    "blend": (2.0, "-", "velocity blend width, in lowest axial periods", Real(0.0, 100.0, open_lo=True)),
 }
+
+#: the knots of the load path: pseudo-time T and the strain parameter there (None: 0)
+KNOTS = ((0.0, None), (4.0, "strain_4"), (10.0, "strain_peak"), (20.0, None))
 
 
 def cell_plastic_strain(points, cells, eps_p):
@@ -122,6 +143,35 @@ def zero_crossing(strain, stress) -> float | None:
     return None
 
 
+def plate_path(p, H, blend):
+    """The top displacement [m] in real time: through the KNOTS (strain x H) exactly, with
+    no velocity jump (half-cosine blends ``blend`` [s] wide)."""
+    ts = p["time_scale"]
+    return SmoothPiecewise(tuple(T * ts for T, _ in KNOTS),
+                           tuple((p[k] if k else 0.0) * H for _, k in KNOTS), blend)
+
+
+def crack_opening_probe(X, crack):
+    """f(u) -> the pre-crack's opening [m] at its centre: u_y of its upper face minus u_y of
+    its lower face, each interpolated linearly in x along the face's nodes."""
+    cy, half_w, half_l = crack["center"][1], 0.5 * crack["width"], 0.5 * crack["length"]
+    xc = crack["center"][0]
+    tol = 1e-3 * crack["width"]
+    faces = []
+    for side in (1.0, -1.0):
+        on = np.nonzero((np.abs(X[:, 1] - (cy + side * half_w)) < tol)
+                        & (np.abs(X[:, 0] - xc) <= half_l + tol))[0]
+        on = on[np.argsort(X[on, 0])]
+        if len(on) < 2:
+            raise ValueError("the pre-crack faces have fewer than two nodes each")
+        faces.append(on)
+    up, lo = faces
+
+    def opening(u):
+        return float(np.interp(xc, X[up, 0], u[up, 1]) - np.interp(xc, X[lo, 0], u[lo, 1]))
+    return opening
+
+
 def build(**params) -> Scene:
     p = validate(PARAMS, params)
     from ti_swdvib.geometry import plate_with_central_crack
@@ -130,21 +180,31 @@ def build(**params) -> Scene:
                                     h_tip=min(p["h_tip"], p["h"]))
     mat = material_of(p, eps_b=float("inf"))
     ts = p["time_scale"]
-    path = PiecewiseLinear((0.0, 10.0 * ts, 20.0 * ts), (0.0, p["strain_peak"] * H, 0.0))
-    c = p["damping"] * axial_frequency(mat, H)
+    w1 = axial_frequency(mat, H)
+    blend = min(p["blend"] * 2.0 * np.pi / w1, 2.0 * ts)  # [s]
+    path = plate_path(p, H, blend)
+    c = p["damping"] * w1
     X = mesh.points
     bottom, top = edge_nodes(X, "bottom"), edge_nodes(X, "top")
+    opening = crack_opening_probe(X, mesh.crack)
 
     setup = uniaxial_supports(bottom, top, X, path)
 
     def measure(sim, g):
-        return {"strain": float(sim.displacements[top, 1].mean()) / H,
+        u = sim.displacements
+        return {"strain": float(u[top, 1].mean()) / H,
                 "stress": sim.reaction(g["top"])[1] / (W * mat.thickness),
-                "load_progress": sim.time / (20.0 * ts)}
+                "load_progress": sim.time / (20.0 * ts),
+                "pseudo_time": sim.time / ts,
+                "crack_opening": opening(u)}
 
     def finish(run):
         h = run.history
-        return {"residual_strain": zero_crossing(h["strain"], h["stress"]),
+        T = h["pseudo_time"]
+        return {"strain_at_T4": float(np.interp(4.0, T, h["strain"])),
+                "strain_at_T10": float(np.interp(10.0, T, h["strain"])),
+                "crack_opening_max": float(np.nanmax(h["crack_opening"])),
+                "residual_strain": zero_crossing(h["strain"], h["stress"]),
                 "residual_strain_bonds": reciprocal_prediction(run.sim, bottom, top, H),
                 "residual_strain_homogeneous": bond_prediction(run.sim),
                 "max_strain": float(h["strain"].max())}
@@ -152,8 +212,12 @@ def build(**params) -> Scene:
     return Scene(name="precracked_plate", params=p, mesh=mesh, material=mat,
                  effects=("angles", "plasticity") + (("damping",) if c > 0 else ()), damping=c,
                  setup=setup, measure=measure, stop={"load_progress": 1.0}, finish=finish,
-                 loading={"mode": "quasi-static", "path": "piecewise-linear", "pseudo_times": [0, 10, 20],
-                          "time_scale": ts, "damping_c": c},
+                 columns={"pseudo_time": "-", "crack_opening": "m"},
+                 loading={"mode": "quasi-static", "path": "smooth piecewise-linear",
+                          "pseudo_times": [k[0] for k in KNOTS],
+                          "strains": [p[k[1]] if k[1] else 0.0 for k in KNOTS],
+                          "time_scale": ts, "blend_s": blend, "rates": [float(r) for r in path.rates],
+                          "damping_c": c},
                  expected_time=20.0 * ts, description="pre-cracked plate, load-unload (Figs. 6-7)")
 
 

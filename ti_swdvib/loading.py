@@ -110,6 +110,84 @@ class PiecewiseLinear(Path):
 
 
 @dataclass(frozen=True)
+class SmoothPiecewise(Path):
+    """A path through the knots (times [s], values [m]) exactly, at a constant rate between
+    them, with no jump in velocity anywhere: it starts from rest, and each change of rate
+    (at every interior knot, and to rest at the last knot if ``stop``) is a half-cosine
+    blend of the velocity over ``blend`` [s] (centred on an interior knot; the start
+    blend is [t0, t0 + blend], the stop blend [t_end - blend, t_end]).
+
+    The rates are solved so that P passes through every knot (a small linear system:
+    the blends round the corners, the straight parts are a little steeper to make up).
+    Constant (the last value) after the last knot, P(t0) before the first.
+    """
+
+    times: tuple
+    values: tuple
+    blend: float
+    stop: bool = False
+
+    def __post_init__(self):
+        t = np.asarray(self.times, float)
+        if len(t) < 2 or len(t) != len(self.values):
+            raise InputError("path", "needs >= 2 times and as many values")
+        if np.any(np.diff(t) <= 0):
+            raise InputError("path", "times must increase strictly")
+        if not self.blend > 0:
+            raise InputError("blend", f"must be > 0 s (got {self.blend})")
+        if self.blend > 0.5 * float(np.diff(t).min()):
+            raise InputError("blend", f"must be <= half the shortest knot interval "
+                             f"(got {self.blend:g} s)")
+        starts, widths = self._windows()
+        n = len(starts)
+        A = np.zeros((n, n))
+        rhs = np.zeros(n)
+        for i, tk in enumerate(t[1:]):
+            A[i] = self._integral(np.full(n, tk), starts, widths)
+            rhs[i] = float(self.values[i + 1]) - float(self.values[0])
+        if self.stop:  # at rest after the last blend
+            A[-1] = 1.0
+            rhs[-1] = 0.0
+        object.__setattr__(self, "_dv", np.linalg.solve(A, rhs))
+        object.__setattr__(self, "_starts", starts)
+        object.__setattr__(self, "_widths", widths)
+
+    def _windows(self):
+        t = np.asarray(self.times, float)
+        b = float(self.blend)
+        starts = [t[0]] + [tk - 0.5 * b for tk in t[1:-1]]
+        if self.stop:
+            starts.append(t[-1] - b)
+        return np.array(starts), np.full(len(starts), b)
+
+    @staticmethod
+    def _integral(t, a, w):
+        """int_-inf^t of the smooth unit steps starting at a over w (broadcast)."""
+        s = np.clip((t - a) / w, 0.0, 1.0)
+        inside = w * (0.5 * s - np.sin(np.pi * s) / (2.0 * np.pi))
+        return np.where(t - a >= w, (t - a) - 0.5 * w, inside)
+
+    @property
+    def rates(self) -> np.ndarray:
+        """The velocity [m/s] on each straight part (after each blend)."""
+        return np.cumsum(self._dv)
+
+    def velocity(self, t: float) -> float:
+        s = np.clip((t - self._starts) / self._widths, 0.0, 1.0)
+        return float((self._dv * 0.5 * (1.0 - np.cos(np.pi * s))).sum()) \
+            if t < self.times[-1] or self.stop else 0.0
+
+    def sample(self, t):
+        t = np.asarray(t, float)
+        tc = np.clip(t, self.times[0], self.times[-1])[..., None]
+        p = (self._integral(tc, self._starts, self._widths) * self._dv).sum(axis=-1)
+        return float(self.values[0]) + p
+
+    def value(self, t):
+        return float(self.sample(np.array([float(t)]))[0])
+
+
+@dataclass(frozen=True)
 class SteadyRate(Path):
     """P(t) at a constant rate ``rate`` [m/s], reached smoothly over ``rise`` [s].
 

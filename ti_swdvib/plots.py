@@ -2,11 +2,13 @@
 
     stress_strain(history, "stress_strain.png")   # or load vs deflection for bending
     plot_history(history, "history.png")          # response, energies, cracking vs time
+    fig = plot_history(history)                   # no path: the matplotlib Figure
 
 ``history`` is a dict of equal-length numpy arrays in SI units, as ``SceneRun.history`` or
 ``output.read_csv("history.csv")`` give (columns time, strain, stress, the energies,
 broken_bonds; bending scenes add load [N] and deflection [m]). Rows are plotted in their
-order, so load-unload loops show as loops. Files are written atomically.
+order, so load-unload loops show as loops. Files are written atomically; without a path
+the functions return the Figure (Jupyter shows it; ``fig.savefig`` writes it).
 """
 from __future__ import annotations
 
@@ -76,14 +78,14 @@ def _response(ax, history, title=None):
     return x, y
 
 
-def stress_strain(history: dict, path, title=None, dpi=120):
+def stress_strain(history: dict, path=None, title=None, dpi=120):
     """Stress [MPa] vs strain (or load [kN] vs deflection [mm]) with the peak marked."""
     fig = _figure(6.0, 4.5, dpi)
     _response(fig.add_subplot(1, 1, 1), history, title)
-    return _save(fig, path, dpi)
+    return fig if path is None else _save(fig, path, dpi)
 
 
-def plot_history(history: dict, path, title=None, dpi=110):
+def plot_history(history: dict, path=None, title=None, dpi=110):
     """Three panels: the response curve; the energies [J] vs time [ms]; broken bonds and
     the energy balance error vs time."""
     fig = _figure(13.0, 4.2, dpi)
@@ -121,4 +123,4 @@ def plot_history(history: dict, path, title=None, dpi=110):
         tw.tick_params(axis="y", colors="tab:orange")
     if title:
         fig.suptitle(title)
-    return _save(fig, path, dpi)
+    return fig if path is None else _save(fig, path, dpi)

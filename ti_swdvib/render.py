@@ -285,9 +285,11 @@ class _Raster:
                             ti.atomic_max(self.ids[py, px], c)
 
     @ti.func
-    def _pixel(self, py, px, vmin, inv, crack_n, bg, crack, edge, edges: ti.template()):
+    def _pixel(self, py, px, vmin, inv, crack_n, bg, crack, edge, edges: ti.template(),
+               clear: ti.template()):
         """Colour (i32 r, g, b) of pixel (py, px) from the cell that covers it; resets the
-        pixel's cell id for the next frame."""
+        pixel's cell id for the next frame (``clear``; else another field may be shaded
+        from the same raster)."""
         c = self.ids[py, px]
         col = bg
         if c >= 0:
@@ -317,13 +319,14 @@ class _Raster:
                               w2 / ((b - a).norm() + 1e-12))
                 if dist < 0.6:
                     col = (col + edge) // 2
-        self.ids[py, px] = -1
+        if ti.static(clear):
+            self.ids[py, px] = -1
         return col
 
     @ti.kernel
     def shade(self, vmin: ti.f32, inv: ti.f32, crack_n: ti.i32, bg: ti.types.vector(3, ti.i32),
               crack: ti.types.vector(3, ti.i32), edge: ti.types.vector(3, ti.i32),
-              edges: ti.template()):
+              edges: ti.template(), clear: ti.template()):
         """Colour every pixel. The image is packed as RGB bytes in u32 words (4 pixels =
         12 bytes = 3 words per thread): byte stores and byte-field copies are slow."""
         for g in range(self.H * self.W // 4):
@@ -331,7 +334,7 @@ class _Raster:
             for q in ti.static(range(4)):
                 k = 4 * g + q
                 col = self._pixel(k // self.W, k % self.W, vmin, inv, crack_n, bg, crack,
-                                  edge, edges)
+                                  edge, edges, clear)
                 for ch in ti.static(range(3)):
                     byte = ti.static(3 * q + ch)
                     w[byte // 4] |= ti.cast(col[ch] & 255, ti.u32) << ti.static(8 * (byte % 4))
@@ -367,12 +370,23 @@ class Renderer:
     extent      (xmin, xmax, ymin, ymax) [m] mapped to the viewport; None: reference bbox
     colorbar    draw the colour bar (dropped automatically on frames under 160 x 120)
     autorange   "running" (range only widens: stable movie colours) or "frame"
+    center      a value (e.g. 0 for stress) the automatic range is made symmetric about, so
+                a diverging colour map's middle colour marks it; None: not centred
+    caption_band  keep a band at the top for the caption (False: the drawing starts there)
+    bar_title   write "field [unit]" above the colour bar
+    margin      the margin around the drawing [px]; None: 4 % of the smaller frame side
+    text_height  the frame height [px] that sizes the text (None: this frame's height; a
+                panel of a larger picture passes the picture's, so its labels match)
+    clip        the automatic range leaves out this percentage of the cells at each end
+                (0.5: a crack-tip singularity does not wash the map out)
     """
 
     def __init__(self, sim, width=1280, height=720, field="damage", magnify=1.0, edges=False,
                  vmin=None, vmax=None, cmap=None, crack_at=2.0 / 3.0,
                  background=(255, 255, 255), crack_color=(0, 0, 0), edge_color=(40, 40, 40),
-                 extent=None, colorbar=True, autorange="running"):
+                 extent=None, colorbar=True, autorange="running", center=None,
+                 caption_band=True, bar_title=True, margin=None, text_height=None,
+                 clip=0.5):
         runtime.check(sim.epoch)
         width, height = int(width), int(height)
         if width < 16 or height < 16 or width % 2 or height % 2:
@@ -392,6 +406,13 @@ class Renderer:
         self.edge_color = _rgb("edge_color", edge_color)
         self.colorbar = bool(colorbar)
         self.autorange = autorange
+        self.center = None if center is None else float(center)
+        self.caption_band, self.bar_title = bool(caption_band), bool(bar_title)
+        self.margin = None if margin is None else max(0, int(margin))
+        self.text_height = None if text_height is None else float(text_height)
+        self.clip = float(clip)
+        if not 0.0 <= self.clip < 50.0:
+            raise InputError("clip", f"must be a percentage in [0, 50) (got {clip})")
         self._cmap = cmap
         self._lut_key = None
         self._range: dict = {}
@@ -435,11 +456,13 @@ class Renderer:
         W, H = self.width, self.height
         small = W < 160 or H < 120
         self._decor = self.colorbar and not small
-        self.font_px = max(9, int(round(H * 0.03)))
-        self.tick_px = max(8, int(round(H * 0.024)))
-        self.cap_h = 0 if small else int(round(self.font_px * 1.9))
+        th = self.text_height or H
+        self.font_px = max(9, int(round(th * 0.03)))
+        self.tick_px = max(8, int(round(th * 0.024)))
+        self.cap_h = 0 if small or not self.caption_band else int(round(self.font_px * 1.9))
         self.bar_band = int(round(max(90, W * 0.12))) if self._decor else 0
         m = max(2, int(round(0.04 * min(W, H)))) if not small else 1
+        m = m if self.margin is None else self.margin
         vx0, vx1 = m, W - self.bar_band - m
         vy0, vy1 = self.cap_h + m, H - m
         x0, x1, y0, y1 = self.extent
@@ -449,9 +472,10 @@ class Renderer:
         self._map = (x0, y0, ox, oy, s)
         self._viewport = (vx0, vx1, vy0, vy1)
         if self._decor:
-            bw = max(8, int(round(W * 0.016)))
+            bw = max(8, int(round(W * 0.016 if self.text_height is None
+                                  else self.text_height * 0.028)))
             bx = W - self.bar_band + int(round(0.12 * self.bar_band))
-            by0 = self.cap_h + m + int(round(self.tick_px * 2.4))
+            by0 = self.cap_h + m + int(round(self.tick_px * (2.4 if self.bar_title else 0.6)))
             by1 = H - m - int(round(self.tick_px * 0.6))
             self._bar = (bx, bx + bw, by0, max(by1, by0 + 8))
 
@@ -459,6 +483,12 @@ class Renderer:
         """(row, column) of the pixel at reference point (x, y) [m] (undeformed)."""
         x0, y0, ox, oy, s = self._map
         return int(math.floor(oy - s * (y - y0))), int(math.floor(ox + s * (x - x0)))
+
+    @property
+    def colorbar_box(self):
+        """(x0, x1, y0, y1): pixel columns [x0, x1) and rows [y0, y1) of the colour bar,
+        or None when the frame has none (colorbar=False or a frame too small)."""
+        return self._bar if self._decor else None
 
     def _lut(self, field):
         cmap = self._cmap if self._cmap is not None else FIELDS[field][3]
@@ -495,10 +525,14 @@ class Renderer:
         lo, hi = self.vmin, self.vmax
         if lo is None or hi is None:
             v = self._r.val.to_numpy()
-            broken = (~self.sim.bond_states()["bond_alive"]).sum(axis=1)
-            v = v[(broken < self.crack_bonds) & np.isfinite(v)]
+            if self.sim.effects.fracture:  # leave the cracked cells out
+                broken = (~self.sim.bond_states()["bond_alive"]).sum(axis=1)
+                v = v[(broken < self.crack_bonds) & np.isfinite(v)]
+            else:
+                v = v[np.isfinite(v)]
             if len(v):
-                plo, phi = np.percentile(v, [0.5, 99.5]) if len(v) > 200 else (v.min(), v.max())
+                plo, phi = np.percentile(v, [self.clip, 100.0 - self.clip]) if len(v) > 200 \
+                    else (v.min(), v.max())
             else:
                 plo, phi = 0.0, 1.0
             if field in ("plastic", "displacement"):
@@ -510,26 +544,33 @@ class Renderer:
             lo = plo if lo is None else lo
             hi = phi if hi is None else hi
         lo, hi = float(lo), float(hi)
+        if self.center is not None and (self.vmin is None or self.vmax is None):
+            half = max(abs(lo - self.center), abs(hi - self.center))
+            lo, hi = self.center - half, self.center + half
         if not hi > lo:
             pad = max(abs(lo) * 1e-3, 1e-30)
             lo, hi = lo - pad, hi + pad
         return lo, hi
 
     # -- a frame -------------------------------------------------------------------------
-    def frame(self, caption=None, field=None) -> np.ndarray:
+    def frame(self, caption=None, field=None, rasterize=True, clear=True) -> np.ndarray:
         """The frame (H, W, 3) uint8 of the current state; ``caption`` a str or a dict of
-        caption_for arguments; ``field`` overrides the renderer's field for this frame."""
+        caption_for arguments; ``field`` overrides the renderer's field for this frame.
+        ``rasterize=False`` shades the cells of the raster the previous frame left with
+        ``clear=False`` (two fields of one state at the cost of one rasterisation; the
+        renderers must share the raster, size, extent and magnification)."""
         runtime.check(self.sim.epoch)
         field = self._check_field(field or self.field)
         r = self._r
         lut = self._lut(field)
         self._compute(field)
         lo, hi = self._value_range(field)
-        x0, y0, ox, oy, s = self._map
-        r.project(self.magnify, x0, y0, ox, oy, s)
-        r.raster(*self._viewport)
+        if rasterize:
+            x0, y0, ox, oy, s = self._map
+            r.project(self.magnify, x0, y0, ox, oy, s)
+            r.raster(*self._viewport)
         r.shade(lo, 1.0 / (hi - lo), self.crack_bonds, self.background, self.crack_color,
-                self.edge_color, self.edges)
+                self.edge_color, self.edges, bool(clear))
         img = r.image()
         if self._decor:
             self._draw_colorbar(img, field, lo, hi, lut)
@@ -564,6 +605,8 @@ class Renderer:
             img[row, bx1:bx1 + tl] = dark
             lab = f"{t:.2e}" if use_sci else f"{t:.{min(digits, 6)}f}"
             T.draw(img, lab, bx1 + tl + 4, row + self.tick_px * 0.36, self.tick_px)
+        if not self.bar_title:
+            return
         head = f"{title} [{unit}]"
         w = T.mask(head, self.tick_px)[0].shape[1]
         x = self.width - self.bar_band + 4
@@ -582,15 +625,17 @@ def _atomic_image(path, img):
     return path
 
 
-def sim_render(sim, path, field="damage", width=1280, height=720, caption=None, **kw):
-    """Write one frame of ``sim`` to ``path`` (PNG, atomically); returns the image.
+def sim_render(sim, path=None, field="damage", width=1280, height=720, caption=None, **kw):
+    """One frame (H, W, 3) uint8 of ``sim``, also written to ``path`` (PNG, atomically)
+    unless it is None.
 
     ``kw`` are Renderer options (magnify, edges, vmin, vmax, cmap, ...). The frame's colour
     range is that of this state alone (autorange "frame")."""
     kw.setdefault("autorange", "frame")
     r = Renderer(sim, width, height, field=field, **kw)
     img = r.frame(caption=caption)
-    _atomic_image(path, img)
+    if path is not None:
+        _atomic_image(path, img)
     return img
 
 
@@ -603,16 +648,20 @@ class MovieWriter:
     movie). ``keep_frames_dir``: also write each frame as frame_000000.png there.
     ``gif``: also write ``path`` with suffix .gif (frames downscaled by ``gif_scale``,
     at most ``gif_fps`` frames per second). Frame sizes must be even and all the same.
+    ``preset``: libx264's speed preset; "veryfast" encodes the three-panel frames about
+    3 x faster than the default "medium" (22 -> 8 ms a 1280 x 720 frame on 2 cores) at
+    about the same size.
     """
 
     def __init__(self, path, fps=30, keep_frames_dir=None, gif=False, quality=8,
-                 gif_scale=0.5, gif_fps=15):
+                 gif_scale=0.5, gif_fps=15, preset="veryfast"):
         self.path = Path(path)
         self.fps = float(fps)
         if not self.fps > 0:
             raise InputError("fps", f"must be > 0 (got {fps})")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.quality = quality
+        self.preset = preset
         self.keep = Path(keep_frames_dir) if keep_frames_dir else None
         if self.keep:
             self.keep.mkdir(parents=True, exist_ok=True)
@@ -648,7 +697,8 @@ class MovieWriter:
             self._writer = imageio.get_writer(
                 self._tmp, format="FFMPEG", mode="I", fps=self.fps, codec="libx264",
                 quality=self.quality, pixelformat="yuv420p", macro_block_size=1,
-                ffmpeg_log_level="error")
+                ffmpeg_log_level="error",
+                output_params=["-preset", str(self.preset)] if self.preset else None)
         elif frame.shape != self._shape:
             raise InputError("frame", f"size {frame.shape} differs from the first {self._shape}")
         self._writer.append_data(frame)
