@@ -1,8 +1,12 @@
 """Command line: ``ti-swdvib run SCENE [--set k=v ...]``, ``ti-swdvib scenes``, ``--version``.
 
-Bad input (InputError, MeshError) prints one line on stderr and exits with status 2;
-a run that fails (e.g. an instability) writes its summary with status "failed" and
-exits with status 1; Ctrl-C writes status "interrupted" and exits with 130.
+Bad input (InputError, MeshError) prints one line on stderr and exits with status 2; so
+does a run whose derived quantities are absurd or whose estimated cost is above the limits
+of ti_swdvib.sanity (``--allow-long`` runs the latter anyway). A run that fails (e.g. an
+instability) writes its summary with status "failed" and exits with status 1; Ctrl-C
+writes status "interrupted" and exits with 130. Anything unexpected prints one line,
+``internal error: ...`` with the path of a log holding the traceback, marks the output
+folder ``status: failed`` and exits with status 1: never a raw traceback.
 """
 from __future__ import annotations
 
@@ -87,14 +91,18 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
     r.add_argument("--precision", default="f64", choices=("f32", "f64"))
     r.add_argument("--quiet", action="store_true", help="no progress bar, no messages but errors")
+    r.add_argument("--allow-long", action="store_true",
+                   help="run even when the estimated cost is above 1e11 cell-steps or a day")
     r.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="write a checkpoint every N steps (the last two are kept)")
     r.add_argument("--movie", action="store_true", help="write movie.mp4 of the run")
     r.add_argument("--frames", action="store_true", help="keep the movie's PNG frames")
     r.add_argument("--gif", action="store_true", help="also write movie.gif")
-    r.add_argument("--field", default="damage",
+    r.add_argument("--field", default=None,
                    choices=("damage", "plastic", "stress", "displacement"),
-                   help="what colours the cells of the movie and final.png")
+                   help="what colours the first specimen panel of the movie and final.png, "
+                        "next to max principal stress (default: damage, or plastic strain "
+                        "without fracture)")
     r.add_argument("--magnify", type=float, default=None,
                    help="displacement magnification of the pictures (default 10)")
     r.add_argument("--fields", action="store_true",
@@ -156,12 +164,16 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else Path("outputs") / f"{name}-{slug(params)}"
     scene_ref = str(Path(args.scene).resolve()) if args.scene.endswith(".py") else args.scene
     meta = {"scene": scene_ref, "params": params, "arch": args.arch,
-            "precision": args.precision, "checkpoint_every": args.checkpoint_every}
+            "precision": args.precision, "checkpoint_every": args.checkpoint_every,
+            "allow_long": bool(args.allow_long)}
     _check_out_folder(out, meta)
     if args.checkpoint_every < 0:
         raise InputError("--checkpoint-every", f"must be >= 0 (got {args.checkpoint_every})")
+    args._out, args._meta = out, meta  # where an internal error is recorded
     run = load_scene(args.scene, arch=args.arch, precision=args.precision, quiet=args.quiet,
-                     **params)
+                     allow_long=args.allow_long, **params)
+    if not args.quiet and run.estimate is not None and run.estimate.long:
+        print(f"long run allowed: {run.estimate.short()}", file=sys.stderr)
     del mod
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").unlink(missing_ok=True)
@@ -177,6 +189,7 @@ def _add_recorders(run, out, args):
         raise InputError("--magnify", f"must be >= 0 (got {args.magnify})")
     if (args.frames or args.gif) and not args.movie:
         raise InputError("--frames", "--frames and --gif need --movie")
+    run.picture_field = args.field  # final.png's first panel
     if args.movie:
         run.recorders.append(MovieRecorder(
             run, out, field=args.field, frames=args.frames, gif=args.gif,
@@ -195,8 +208,10 @@ def cmd_resume(args) -> int:
     ckpts = sorted((out / "checkpoints").glob("ckpt-*.npz"))
     if not ckpts:
         raise InputError("dir", f"{out} has no checkpoint to resume from")
+    args._out = out
     run = load_scene(meta["scene"], arch=meta["arch"], precision=meta["precision"],
-                     quiet=args.quiet, **meta["params"])
+                     quiet=args.quiet, allow_long=bool(meta.get("allow_long")),
+                     **meta["params"])
     run.enable_checkpoints(out / "checkpoints", int(meta.get("checkpoint_every") or 0))
     try:
         run.restore(ckpts[-1])
@@ -217,8 +232,9 @@ def _run_and_write(run, out, quiet) -> int:
     except KeyboardInterrupt:
         code = 130
     except Exception as exc:  # noqa: BLE001 - the summary says why; one line here
-        print(f"run failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
-              file=sys.stderr)
+        log = _write_log(out, exc)
+        print(f"run failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+              + (f" (traceback in {log})" if log else ""), file=sys.stderr)
         code = 1
     run.write(out)
     s = run.summary()
@@ -240,6 +256,56 @@ def _run_and_write(run, out, quiet) -> int:
             print(f"movie {out / 'movie.mp4'}: {t['movie_frames']} frames, rendering "
                   f"{t['render_s']:.1f} s of {t['run_s']:.1f} s")
     return code
+
+
+ERROR_LOG = "error.log"
+
+
+def _write_log(out, exc) -> Path | None:
+    """The traceback of ``exc`` into OUT/error.log (a temporary file without OUT)."""
+    import tempfile
+    import traceback
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    if out is not None:
+        try:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            path = Path(out) / ERROR_LOG
+            path.write_text(text)
+            return path
+        except OSError:
+            pass
+    try:
+        fd, name = tempfile.mkstemp(prefix="ti-swdvib-error-", suffix=".log")
+        with open(fd, "w") as f:
+            f.write(text)
+        return Path(name)
+    except OSError:
+        return None
+
+
+def _internal_error(args, exc) -> int:
+    """One line for an unexpected exception, its traceback in a log, the out folder (if
+    any) marked failed; exit status 1."""
+    out = getattr(args, "_out", None)
+    log = _write_log(out, exc)
+    line = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    reason = f"internal error: {type(exc).__name__}" + (f": {line}" if line else "")
+    if out is not None:
+        try:
+            from .output import write_json
+            meta = getattr(args, "_meta", None)
+            if meta is not None and not (Path(out) / RUN_META).exists():
+                write_json(Path(out) / RUN_META, meta)
+            summary = Path(out) / "summary.json"
+            if not summary.exists():
+                write_json(summary, {"scene": Path(str(getattr(args, "scene", ""))).stem,
+                                     "status": "failed", "stop_reason": reason,
+                                     "error_log": str(log) if log else None})
+        except Exception:  # noqa: BLE001 - the one line below is what matters
+            pass
+    where = f" (traceback in {log})" if log else ""
+    print(f"{reason}{where}".replace("\n", " "), file=sys.stderr)
+    return 1
 
 
 def main(argv=None) -> int:
@@ -269,6 +335,11 @@ def main(argv=None) -> int:
     except InputError as exc:  # MeshError is an InputError
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - never a raw traceback
+        return _internal_error(args, exc)
 
 
 if __name__ == "__main__":

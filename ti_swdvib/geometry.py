@@ -33,6 +33,10 @@ _MAX_CELLS = 20_000_000
 # The size grows from h_tip to h over this many far-field sizes.
 _GRADING_LENGTHS = 2.0
 
+# Geometric lengths below this cannot be built: OpenCASCADE merges points closer than
+# its tolerance of 1e-7 m (a thinner slit or notch fails with "command not done").
+_MIN_LENGTH = 1e-6
+
 
 # ----------------------------------------------------------------- checks
 def _number(field: str, value) -> float:
@@ -49,6 +53,15 @@ def _positive(field: str, value) -> float:
     v = _number(field, value)
     if v <= 0:
         raise InputError(field, f"must be > 0 (got {v:g})")
+    return v
+
+
+def _length(field: str, value) -> float:
+    """A geometric length [m]: > 0 and above what the geometry kernel resolves."""
+    v = _positive(field, value)
+    if v < _MIN_LENGTH:
+        raise InputError(field, f"must be >= {_MIN_LENGTH:g} m: the geometry kernel "
+                                f"(OpenCASCADE) merges points closer than 1e-7 m (got {v:g} m)")
     return v
 
 
@@ -157,8 +170,8 @@ def rectangle(width: float, height: float, h: float, *, origin=(0.0, 0.0)) -> Me
 
     Parameters: width, height, h (target edge length) in m; origin (x0, y0) in m.
     """
-    width = _positive("width", width)
-    height = _positive("height", height)
+    width = _length("width", width)
+    height = _length("height", height)
     h = _positive("h", h)
     x0, y0 = _point("origin", origin)
     _check_cell_count(width * height, h)
@@ -200,12 +213,12 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
     ``crack = dict(center, direction, length, width, dip, ends)`` where
     ``ends`` (2, 2) holds both slit-end centres.
     """
-    width = _positive("width", width)
-    height = _positive("height", height)
-    crack_length = _positive("crack_length", crack_length)
+    width = _length("width", width)
+    height = _length("height", height)
+    crack_length = _length("crack_length", crack_length)
     dip = _number("dip", dip)
     h = _positive("h", h)
-    crack_width = _positive("crack_width", crack_width)
+    crack_width = _length("crack_width", crack_width)
     h_tip = _tip_size(h, h_tip)
     radius = 2.0 * h_tip if refine_radius is None else _positive("refine_radius", refine_radius)
 
@@ -300,11 +313,11 @@ def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
     ``crack = dict(center, direction, length, width, dip, ends)`` describing
     the notch (direction (0, 1), dip 0).
     """
-    length = _positive("length", length)
-    height = _positive("height", height)
-    notch_depth = _positive("notch_depth", notch_depth)
+    length = _length("length", length)
+    height = _length("height", height)
+    notch_depth = _length("notch_depth", notch_depth)
     h = _positive("h", h)
-    notch_width = _positive("notch_width", notch_width)
+    notch_width = _length("notch_width", notch_width)
     h_tip = _tip_size(h, h_tip)
     if notch_depth >= height:
         raise InputError("notch_depth", f"must be < height = {height:g} m (got {notch_depth:g})")

@@ -37,8 +37,15 @@ import numpy as np
 from .errors import InputError
 from .loading import SteadyRate
 
-#: the scenes shipped with the package: ``scenes/`` in the repository, next to the package
-SCENES_DIR = _FsPath(__file__).resolve().parent.parent / "scenes"
+def _scenes_dir() -> _FsPath:
+    """``ti_swdvib/scenes/`` of an installed wheel (pyproject maps the repository's
+    ``scenes/`` there), else ``scenes/`` next to the package in a source checkout."""
+    here = _FsPath(__file__).resolve().parent
+    return here / "scenes" if (here / "scenes").is_dir() else here.parent / "scenes"
+
+
+#: the scenes shipped with the package (see _scenes_dir)
+SCENES_DIR = _scenes_dir()
 
 #: history columns every scene writes (SI units in UNITS)
 BASE_COLUMNS = ("step", "time", "load_progress", "strain", "stress", "kinetic", "stored",
@@ -47,8 +54,8 @@ UNITS = {"step": "-", "time": "s", "load_progress": "-", "strain": "-", "stress"
          "kinetic": "J", "stored": "J", "plastic": "J", "fracture": "J", "damping": "J",
          "external": "J", "balance_error": "-", "broken_bonds": "-"}
 
-__all__ = ["Scene", "SceneRun", "load_scene", "list_scenes", "scene_module", "validate",
-           "Real", "Int", "Choice", "Flag", "Text", "SteadyRate", "quasi_static_damping"]
+__all__ = ["Scene", "SceneRun", "load_scene", "prepare_scene", "list_scenes", "scene_module",
+           "validate", "Real", "Int", "Choice", "Flag", "Text", "SteadyRate", "quasi_static_damping"]
 
 
 # ------------------------------------------------------------------ parameter specs
@@ -235,6 +242,8 @@ class Scene:
     peak: str = "stress"
     columns: dict = field(default_factory=dict)  # extra history column -> unit
     expected_time: float | None = None  # [s], sizes the history sampling
+    #: load progress at which a run to failure is expected to end (sizes the movie's frames)
+    end_progress: float = 1.0
     rows: int = 400
     dt_safety: float = 0.9
     finish: Callable | None = None
@@ -272,27 +281,68 @@ def scene_module(name_or_path):
     return mod
 
 
+def prepare_scene(name_or_path, *, arch="cpu", precision="f64", dt_safety=None,
+                  allow_long=False, **params):
+    """Validate, build and check a scene without running or allocating anything: returns
+    (scene, estimate, module, caught warnings). Every derived quantity is checked and the
+    cost estimated first (ti_swdvib.sanity): InputError names the input to blame,
+    TooLongError (an InputError) a run above the cost limits unless ``allow_long``."""
+    from . import sanity
+    mod = scene_module(name_or_path)
+    full = validate(mod.PARAMS, params)  # errors before any meshing
+    if dt_safety is not None:
+        if isinstance(dt_safety, bool) or not isinstance(dt_safety, (int, float)) \
+                or not 0 < dt_safety <= 1:
+            raise InputError("dt_safety", f"must be in (0, 1] (got {dt_safety})")
+    sanity.precheck_material(mod, params, full, precision=precision, arch=arch,
+                             dt_safety=dt_safety)
+    sanity.precheck_params(mod, params, full, precision=precision, arch=arch,
+                           allow_long=allow_long, dt_safety=dt_safety)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                scene = mod.build(**params)
+        except InputError as exc:
+            if exc.field in mod.PARAMS or exc.field.split(".")[0] == "mesh":
+                raise
+            # a quantity the scene derived (gmsh's geometry, a load path's times): name
+            # the inputs that made it
+            err = sanity.attribute_build_error(mod.PARAMS, full, exc)
+            if err is None:
+                raise
+            raise err from exc
+        except Exception as exc:  # noqa: BLE001 - a derived quantity overflowed, gmsh failed
+            if not isinstance(exc, (ArithmeticError, ValueError)) and type(exc) is not Exception:
+                raise
+            err = sanity.attribute_build_error(mod.PARAMS, full, exc)
+            if err is None:
+                raise
+            raise err from exc
+    if dt_safety is not None:
+        scene.dt_safety = float(dt_safety)
+    est = sanity.check_scene(scene, mod.PARAMS, precision=precision, arch=arch,
+                             allow_long=allow_long)
+    return scene, est, mod, caught
+
+
 def load_scene(name_or_path, *, arch="cpu", precision="f64", quiet=False, dt_safety=None,
-               **params) -> "SceneRun":
+               allow_long=False, **params) -> "SceneRun":
     """Validate ``params`` against the scene's PARAMS, build it and return a SceneRun.
 
     arch, precision: of the Taichi runtime; dt_safety: time step as a fraction of the
-    critical step (None: the scene's, 0.9)."""
-    mod = scene_module(name_or_path)
-    validate(mod.PARAMS, params)  # errors before any meshing
+    critical step (None: the scene's, 0.9); allow_long: run even when the estimated cost
+    is above ti_swdvib.sanity.LIMITS (1e11 cell-steps or a day)."""
     t0 = _time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        scene = mod.build(**params)
-    if dt_safety is not None:
-        if not 0 < dt_safety <= 1:
-            raise InputError("dt_safety", f"must be in (0, 1] (got {dt_safety})")
-        scene.dt_safety = float(dt_safety)
+    scene, est, mod, caught = prepare_scene(name_or_path, arch=arch, precision=precision,
+                                            dt_safety=dt_safety, allow_long=allow_long,
+                                            **params)
     for w in caught:  # pass on what is not ours to count
         if w.category is not UserWarning:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     run = SceneRun(scene, arch=arch, precision=precision, quiet=quiet,
-                   build_s=_time.perf_counter() - t0)
+                   build_s=_time.perf_counter() - t0, allow_long=allow_long,
+                   table=mod.PARAMS, estimate=est)
     run.crack_band_warnings += sum(1 for w in caught if w.category is UserWarning)
     return run
 
@@ -303,11 +353,28 @@ class SceneRun:
 
     Attributes not found here are looked up on the Simulation (``run.energies()``,
     ``run.displacements``, ...); the Simulation itself is ``run.sim``.
+
+    Test hook: with ``TI_SWDVIB_SIGNAL_AT="SIG@N"`` in the environment (SIG: KILL or INT),
+    the process sends itself that signal at the first history sample at or after step N
+    (after the sample's row and before its checkpoint), once: a deterministic kill or
+    Ctrl-C point for the checkpoint tests (tests/test_checkpoint.py).
     """
 
-    def __init__(self, scene: Scene, arch="cpu", precision="f64", quiet=False, build_s=0.0):
+    def __init__(self, scene: Scene, arch="cpu", precision="f64", quiet=False, build_s=0.0,
+                 allow_long=False, table=None, estimate=None):
+        from . import sanity
         from .simulation import Simulation
 
+        if estimate is None:  # every derived quantity checked before anything is allocated
+            if table is None:
+                try:
+                    table = scene_module(scene.name).PARAMS
+                except InputError:
+                    table = {}
+            estimate = sanity.check_scene(scene, table, precision=precision, arch=arch,
+                                          allow_long=allow_long)
+        #: the cost estimate (ti_swdvib.sanity.Estimate), known before the run starts
+        self.estimate = estimate
         self.scene = scene
         self.quiet = quiet
         self.status = "built"
@@ -335,6 +402,9 @@ class SceneRun:
         self.observers: list[Callable] = []
         #: like observers, but also called between samples when they ask for ``substeps``
         self.recorders: list = []
+        hook = _signal_hook_from_env()
+        if hook is not None:
+            self.observers.append(hook)
         self.checkpoint_dir = None
         self.checkpoint_every = 0
         self._last_checkpoint = 0
@@ -513,7 +583,11 @@ class SceneRun:
         if not enabled or not sys.stderr.isatty():
             return None
         from tqdm import tqdm
-        return tqdm(total=100, unit="%", desc=self.scene.name, leave=True, dynamic_ncols=True,
+        desc = self.scene.name
+        est = getattr(self, "estimate", None)
+        if est is not None and (est.long or (est.wall_s or 0) > 600):
+            desc += f" (est. {est.short()})"
+        return tqdm(total=100, unit="%", desc=desc, leave=True, dynamic_ncols=True,
                     bar_format="{l_bar}{bar}| {n:.0f}/{total_fmt}% [{elapsed}<{remaining}{postfix}]")
 
     def _update_bar(self, bar, row):
@@ -561,6 +635,7 @@ class SceneRun:
             "versions": {"ti_swdvib": __version__, "taichi": ti.__version__,
                          "numpy": np.__version__, "python": platform.python_version()},
             "arch": sim.arch, "precision": sim.precision,
+            "estimate": self.estimate.to_dict() if getattr(self, "estimate", None) else None,
         }
         notes = []
         if out["energy_balance_error"] is not None and out["energy_balance_error"] > 0.02:
@@ -592,10 +667,10 @@ class SceneRun:
         return write_run(self, out_dir, extra=extra)
 
     def _write_pictures(self, out):
+        from .frames import scene_title
         from .plots import stress_strain
-        stress_strain(self.history, out / "stress_strain.png",
-                      title=f"{self.scene.name} {self.scene.description}".strip())
-        self.render(out / "final.png")
+        stress_strain(self.history, out / "stress_strain.png", title=scene_title(self.scene))
+        self.render(out / "final.png", field=getattr(self, "picture_field", None), panels=True)
 
     def caption(self, row=None) -> str:
         from .render import caption_for
@@ -603,17 +678,57 @@ class SceneRun:
         return caption_for(scene=self.scene.name, time=self.sim.time, strain=row.get("strain"),
                            stress=row.get("stress"))
 
-    def render(self, path, field="damage", **kw):
-        """A PNG of the current state, coloured by ``field`` (damage, plastic, stress,
-        displacement); any time during or after a run."""
-        from .render import sim_render
+    def frames(self, width=1280, height=720, field=None, autorange="frame", **kw):
+        """The SceneFrames of this run (ti_swdvib.frames): the specimen coloured by damage
+        (plastic strain without fracture, or ``field``), by max principal stress, and the
+        response curve with the current point."""
+        from .frames import SceneFrames, changed_params, panel_fields, scene_title
         kw.setdefault("magnify", DEFAULT_MAGNIFY)
-        return sim_render(self.sim, str(path), field=field, caption=self.caption(), **kw)
+        return SceneFrames(self.sim, width, height, title=scene_title(self.scene),
+                           subtitle=changed_params(self.scene),
+                           fields=panel_fields(self.sim, field), autorange=autorange,
+                           peak_column=self.scene.peak, units=self.units(), **kw)
 
-    def plot_history(self, path="history.png"):
-        """Response, energies and damage vs time as a PNG."""
+    def render(self, path=None, field=None, width=1280, height=720, panels=None, **kw):
+        """The picture (H, W, 3) uint8 of the current state, any time during or after a run;
+        also written to ``path`` (PNG) if given. ``field`` None: the three panels of
+        final.png (damage, max principal stress, response curve); a field name (damage,
+        plastic, stress, displacement): that field alone, with a caption (``panels=True``
+        keeps the three panels with that field first). ``kw``: Renderer options."""
+        from .render import _atomic_image, sim_render
+        kw.setdefault("magnify", DEFAULT_MAGNIFY)
+        if field is None or panels:
+            img = self.frames(width, height, field=field, **kw).frame(rows=self._rows)
+            if path is not None:
+                _atomic_image(path, img)
+            return img
+        return sim_render(self.sim, None if path is None else str(path), field=field,
+                          width=width, height=height, caption=self.caption(), **kw)
+
+    def _repr_png_(self):
+        """Jupyter shows a run as its current picture (see render)."""
+        from .frames import png_bytes
+        return png_bytes(self.render())
+
+    def plot_history(self, path=None):
+        """Response, energies and cracking vs time: the matplotlib Figure, or with ``path``
+        written there as a PNG (returns the path)."""
         from .plots import plot_history
-        return plot_history(self.history, path, title=self.scene.name)
+        from .frames import scene_title
+        return plot_history(self.history, path, title=scene_title(self.scene))
+
+    def dataframe(self):
+        """The history as a pandas DataFrame (``attrs["units"]``: the SI unit of each
+        column). Needs pandas; ``pandas.DataFrame(run.history)`` is the same table."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("run.dataframe() needs pandas (pip install pandas, or "
+                              "pip install 'ti_swdvib[pandas]'); run.history is the same table "
+                              "as a dict of numpy columns") from None
+        df = pd.DataFrame(self.history)
+        df.attrs["units"] = self.units()
+        return df
 
     def units(self) -> dict:
         u = dict(UNITS)
@@ -621,8 +736,48 @@ class SceneRun:
         return {c: u.get(c, "-") for c in self.columns}
 
     def __repr__(self):
+        try:
+            row = self._rows[-1] if self._rows else {}
+            pk = self.peak()
+            state = [f"t={self.sim.time * 1e3:.4g} ms"]
+            if "load" in row and "deflection" in row:
+                state += [f"deflection={row['deflection'] * 1e3:.4g} mm",
+                          f"load={row['load'] * 1e-3:.4g} kN"]
+            else:
+                state += [f"strain={row.get('strain', math.nan):.4g}",
+                          f"stress={row.get('stress', math.nan) * 1e-6:.4g} MPa"]
+            if pk.get(self.scene.peak) is not None:
+                v = pk[self.scene.peak]
+                state.append(f"peak={v * 1e-3:.4g} kN" if self.scene.peak == "load"
+                             else f"peak={v * 1e-6:.4g} MPa")
+            state.append(f"broken_bonds={int(row.get('broken_bonds', 0))}")
+            more = ", " + ", ".join(state)
+        except Exception:  # noqa: BLE001 - a repr must not fail
+            more = ""
         return (f"SceneRun({self.scene.name!r}, cells={self.sim.n_cells}, steps={self.sim.n_steps}, "
-                f"status={self.status!r})")
+                f"status={self.status!r}{more})")
+
+
+def _signal_hook_from_env():
+    """The observer of TI_SWDVIB_SIGNAL_AT="KILL@N" / "INT@N" (see SceneRun), or None."""
+    import os
+    import signal
+    spec = os.environ.get("TI_SWDVIB_SIGNAL_AT")
+    if not spec:
+        return None
+    try:
+        name, at = spec.split("@")
+        sig = {"KILL": signal.SIGKILL, "INT": signal.SIGINT}[name.strip().upper()]
+        at = int(at)
+    except (ValueError, KeyError):
+        raise InputError("TI_SWDVIB_SIGNAL_AT", f"must be KILL@N or INT@N (got {spec!r})")
+    fired = []
+
+    def hook(run, row):
+        if not fired and run.sim.n_steps >= at:
+            fired.append(run.sim.n_steps)
+            signal.raise_signal(sig)
+    return hook
 
 
 def _split(n: int, parts: int):
@@ -639,20 +794,24 @@ DEFAULT_MAGNIFY = 10.0
 class MovieRecorder:
     """Frames of a run into ``movie.mp4`` (H.264), taken by a FrameSchedule: coarse before
     the peak, fine once bonds break or the stress drops, so the crack's run is visible.
+    Each frame is the run's picture (ti_swdvib.frames): the specimen coloured by ``field``
+    (None: damage, or plastic strain without fracture) and by max principal stress, and the
+    response curve so far with the current point; colour ranges and axis limits only widen.
 
     Between history samples it asks the runner for ``substeps`` looks once the post-peak
     phase starts; rendering happens only when a frame is due.
     """
 
-    def __init__(self, run, out_dir, field="damage", magnify=DEFAULT_MAGNIFY, fps=24,
+    def __init__(self, run, out_dir, field=None, magnify=DEFAULT_MAGNIFY, fps=24,
                  frames=False, gif=False, width=1280, height=720, n_target=160):
-        from .render import FrameSchedule, MovieWriter, Renderer
+        from .render import FrameSchedule, MovieWriter
         out = _FsPath(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        self.renderer = Renderer(run.sim, width, height, field=field, magnify=magnify)
+        self.renderer = run.frames(width, height, field=field, autorange="running",
+                                   magnify=magnify)
         self.writer = MovieWriter(str(out / "movie.mp4"), fps=fps, gif=gif,
                                   keep_frames_dir=str(out / "frames") if frames else None)
-        self.schedule = FrameSchedule(n_target=n_target)
+        self.schedule = FrameSchedule(n_target=n_target, p_end=run.scene.end_progress)
         self.frames = 0
         self.render_s = 0.0
         self.closed = False
@@ -663,13 +822,18 @@ class MovieRecorder:
         return int(self.schedule.sample_factor) if self.schedule.post else 1
 
     def __call__(self, run, row, final=False):
+        current = None  # the state between history samples, not a row of the history
         if row is None:
-            row = dict(run.scene.measure(run.sim, run.groups))
+            row = current = {"step": run.sim.n_steps, "time": run.sim.time,
+                             **run.scene.measure(run.sim, run.groups)}
             row["broken_bonds"] = run.sim.broken_bonds() if run.sim.effects.fracture else 0
+        elif not run._rows or row is not run._rows[-1]:
+            current = row
         if self.schedule.due(row.get("load_progress", 0.0), row.get("broken_bonds", 0),
                              row.get("stress"), final=final) or final:
             t = _time.perf_counter()
-            self.writer.add(self.renderer.frame(caption=run.caption(row)), repeat=24 if final else 1)
+            self.writer.add(self.renderer.frame(rows=run._rows, row=current),
+                            repeat=24 if final else 1)
             self.render_s += _time.perf_counter() - t
             self.frames += 1
 
@@ -727,26 +891,44 @@ def uniaxial_supports(bottom, top, X, path):
 
 
 def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float = 0.2,
-                    thickness: float = 1.0) -> dict:
-    """PARAMS rows for E, nu, rho, thickness, eps_y and alpha with a scene's defaults."""
+                    thickness: float = 1.0, regularization: str = "cell") -> dict:
+    """PARAMS rows of the material (E, nu, rho, thickness, plane, eps_y, alpha, f_t,
+    regularization, eps_theta, gamma_N) with a scene's defaults (docs/physics.md)."""
+    from .material import GAMMA_N_TRIANGLE, REGULARIZATIONS
     return {
         "E": (E, "Pa", "Young's modulus", Real(0.0, None, open_lo=True)),
-        "nu": (nu, "-", "Poisson ratio", Real(-0.99, 1 / 3)),
+        "nu": (nu, "-", "Poisson ratio (at most 1/3 in plane stress, 1/4 in plane strain)",
+               Real(-0.99, 1 / 3)),
         "rho": (rho, "kg/m^3", "density", Real(0.0, None, open_lo=True)),
         "thickness": (thickness, "m", "out-of-plane thickness", Real(0.0, None, open_lo=True)),
-        "eps_y": (eps_y, "-", "bond yield strain", Real(0.0, None, open_lo=True)),
+        "plane": ("stress", "-", "plane stress or plane strain", Choice("stress", "strain")),
+        "eps_y": (eps_y, "-", "bond yield strain (scaled with eps_b when f_t is given)",
+                  Real(0.0, None, open_lo=True)),
         "alpha": (alpha, "-", "hardening slope / elastic slope", Real(0.0, 0.999)),
+        "f_t": (None, "Pa", "lab tensile strength: scales eps_y and eps_b (ratio kept) so the "
+                "lattice has this strength at any mesh size (None: what eps_b gives; "
+                "needs regularization cell)", Real(0.0, None, open_lo=True, none=True)),
+        "regularization": (regularization, "-", "cell: a cell softens as a whole past its "
+                           "peak, crack band per cell (mesh-objective strength); paper: Eq. 7 "
+                           "per bond as printed", Choice(*REGULARIZATIONS)),
+        "eps_theta": (None, "-", "corner-angle strain at which a corner loses its stiffness, "
+                      "as a fraction of its reference angle (None: never on its own)",
+                      Real(0.0, None, open_lo=True, none=True)),
+        "gamma_N": (GAMMA_N_TRIANGLE, "-", "gamma/N of Eq. 7 (regularization paper)",
+                    Real(0.0, 10.0, open_lo=True)),
     }
 
 
+#: the Material fields a scene's PARAMS may set
+_MATERIAL_KEYS = ("E", "nu", "rho", "thickness", "plane", "eps_y", "eps_b", "alpha", "G_F",
+                  "f_t", "regularization", "eps_theta", "gamma_N")
+
+
 def material_of(p: dict, **given):
-    """The Material of validated scene parameters ``p`` (eps_b and G_F from ``p`` unless
-    given)."""
+    """The Material of validated scene parameters ``p`` (each Material field that ``p``
+    has, unless given)."""
     from .material import Material
-    kw = {k: p[k] for k in ("E", "nu", "rho", "thickness", "eps_y", "alpha")}
-    for k in ("eps_b", "G_F"):
-        if k in p:
-            kw[k] = p[k]
+    kw = {k: p[k] for k in _MATERIAL_KEYS if k in p}
     kw.update(given)
     return Material(**kw)
 

@@ -362,7 +362,8 @@ def run_case(task: dict) -> dict:
         from .probes import CrackTipProbe
         from .scene import load_scene
         run = load_scene(task["scene"], arch=task.get("arch", "cpu"),
-                         precision=task.get("precision", "f64"), quiet=True, **task["params"])
+                         precision=task.get("precision", "f64"), quiet=True,
+                         allow_long=bool(task.get("allow_long")), **task["params"])
         probe = CrackTipProbe.for_run(run, **(task.get("probe") or {}))
         probe.attach(run)
         if task.get("movie"):  # the runner's own movie recorder (closed by run.write)
@@ -497,6 +498,41 @@ def _label(case_grid: dict, skip=()) -> str:
     return ", ".join(f"{k}={_fmt_value(v)}" for k, v in case_grid.items() if k not in skip) or "all"
 
 
+def _grid_unit(cases, key) -> str:
+    """The unit of grid parameter ``key`` from the scene file's PARAMS ("" if unknown)."""
+    if not key:
+        return ""
+    for c in cases:
+        rec = _read_json(Path(c["dir"]) / CASE_FILE) or {}
+        name = rec.get("scene")
+        if not name:
+            continue
+        try:
+            from .scene import scene_module
+            row = scene_module(name).PARAMS.get(key)
+        except Exception:  # noqa: BLE001 - a label without its unit
+            return ""
+        return "" if row is None else str(row[1])
+    return ""
+
+
+def _axis_label(key, unit) -> str:
+    return f"{key} [{unit}]" if unit else key
+
+
+def mts_strength_ratio(beta_deg: float) -> float:
+    """LEFM (maximum tangential stress) strength of a crack at ``beta_deg`` from the load
+    axis relative to the crack across the load (beta = 90): 1 / f with
+    f = cos(theta0/2) [sin^2(beta) cos^2(theta0/2) - 3/2 sin(beta) cos(beta) sin(theta0)],
+    theta0 the MTS kink angle (probes.mts_angle); inf where f <= 0 (beta -> 0)."""
+    from .probes import mts_angle
+    b = math.radians(float(beta_deg))
+    th = math.radians(mts_angle(beta_deg)["theta0"])
+    k1, k2 = math.sin(b) ** 2, math.sin(b) * math.cos(b)
+    f = math.cos(th / 2) * (k1 * math.cos(th / 2) ** 2 - 1.5 * k2 * math.sin(th))
+    return 1.0 / f if f > 1e-12 else math.inf
+
+
 def _peak_plot(out, rows, cases, grid, path):
     keys = list(grid)
     fig = _figure(6.4, 4.4)
@@ -515,14 +551,26 @@ def _peak_plot(out, rows, cases, grid, path):
             i = next(i for i, u in enumerate(vals) if repr(u) == repr(v)) if first else 0
             x.append(xs[i])
             y.append(r.get("peak_stress", math.nan) * 1e-6 if r.get("status") == "complete" else math.nan)
-        lab = _label(items[0][0]["grid"], skip=(first,)) if len(groups) > 1 else None
+        lab = _label(items[0][0]["grid"], skip=(first,)) if len(groups) > 1 else "model"
         ax.plot(x, y, "o-", lw=1.5, ms=5, label=lab)
+    mts = False
+    if first == "dip" and not labels and len(groups) == 1:
+        # LEFM: the MTS strength of the inclined crack, scaled to the model's dip-90 peak
+        ref = [yy for xx, yy in zip(x, y) if abs(xx - 90.0) < 1e-9 and math.isfinite(yy)]
+        if ref:
+            b = np.linspace(max(min(xs), 1.0), max(xs), 300)
+            lefm = np.array([ref[0] * mts_strength_ratio(v) for v in b])
+            top = np.nanmax([v for v in y if math.isfinite(v)] + [ref[0]]) * 1.35
+            ax.plot(b, np.where(lefm <= 2 * top, lefm, np.nan), "k--", lw=1.0,
+                    label="LEFM MTS, scaled to the dip-90 peak")
+            ax.set_ylim(0.0, top)
+            mts = True
     if labels:
         ax.set_xticks(xs, labels)
-    ax.set_xlabel(first or "case")
+    ax.set_xlabel(_axis_label(first or "case", _grid_unit(cases, first)))
     ax.set_ylabel("peak stress [MPa]")
     ax.grid(alpha=0.3)
-    if len(groups) > 1:
+    if len(groups) > 1 or mts:
         ax.legend(fontsize=7, frameon=False)
     ax.set_title("peak stress")
     return _save(fig, path)
@@ -550,7 +598,7 @@ def _angle_plot(out, rows, cases, grid, path):
     if labels:
         ax.set_xticks(xs, labels)
     ax.axhline(0.0, color="0.6", lw=0.8)
-    ax.set_xlabel(first)
+    ax.set_xlabel(_axis_label(first, _grid_unit(cases, first)))
     ax.set_ylabel("initiation angle from horizontal [deg]")
     ax.set_ylim(-90, 90)
     ax.grid(alpha=0.3)
@@ -625,6 +673,8 @@ def _crack_plot(out, rows, cases, grid, path, magnify=0.0):
         title = _label(c["grid"])
         if r.get("status") != "complete":
             title += f"\n({r.get('status')})"
+        elif isinstance(r.get("peak_stress"), (int, float)) and math.isfinite(r["peak_stress"]):
+            title += f"\npeak {r['peak_stress'] * 1e-6:.3g} MPa"
         ax.set_title(title, fontsize=8)
         if p is None:
             ax.text(0.5, 0.5, "no outputs", ha="center", va="center", transform=ax.transAxes)
@@ -755,14 +805,16 @@ def _run_dask(tasks, cases, address, on_done):
 # ------------------------------------------------------------------ the sweep
 def sweep(scene, grid=None, params=None, out=None, executor="local", workers=None,
           movie=False, progress=True, threads=None, arch="cpu", precision="f64",
-          probe=None) -> SweepResults:
+          probe=None, allow_long=False) -> SweepResults:
     """Run ``scene`` over the cartesian product of ``grid`` ({name: [values]}) with the
     fixed ``params``, each case into OUT/<case>/; write results.csv and the pictures.
 
     executor  "local" (spawned process pool of ``workers``), "dask://HOST:PORT" or a
               distributed.Client; threads: Taichi threads per case (default: the cores
               split among the workers); movie: a movie.mp4 per case; probe: keyword
-              arguments of ti_swdvib.probes.CrackTipProbe (radius, n_first, behind).
+              arguments of ti_swdvib.probes.CrackTipProbe (radius, n_first, behind);
+              allow_long: run cases above the cost limits of ti_swdvib.sanity (else such
+              a case fails with the estimate as its reason).
     Returns the results table (list of dicts, case order) as a SweepResults with ``ran``,
     ``skipped``, ``failed``. Finished cases are skipped (see the module docstring).
     """
@@ -828,7 +880,8 @@ def sweep(scene, grid=None, params=None, out=None, executor="local", workers=Non
     tasks = [{"scene": str(scene), "name": cases[i]["name"], "grid": cases[i]["grid"],
               "params": cases[i]["params"], "full": _json_roundtrip(cases[i]["full"]),
               "dir": str(cases[i]["dir"]), "threads": threads, "movie": bool(movie),
-              "arch": arch, "precision": precision, "probe": dict(probe or {})} for i in todo]
+              "arch": arch, "precision": precision, "probe": dict(probe or {}),
+              "allow_long": bool(allow_long)} for i in todo]
     interrupted = None
     try:
         if tasks:
@@ -879,6 +932,8 @@ def add_parser(subparsers):
     p.add_argument("--movie", action="store_true", help="also write movie.mp4 for every case")
     p.add_argument("--out", help="output folder (default outputs/sweep-<scene>-<grid keys>)")
     p.add_argument("--dry-run", action="store_true", help="list the cases and run nothing")
+    p.add_argument("--allow-long", action="store_true",
+                   help="run cases even when their estimated cost is above 1e11 cell-steps or a day")
     p.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
     p.add_argument("--precision", default="f64", choices=("f32", "f64"))
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -904,7 +959,8 @@ def cli_main(args) -> int:
             return 0
         res = sweep(args.scene, grid, params, out=args.out, executor=args.executor,
                     workers=args.workers, movie=args.movie, progress=not args.quiet,
-                    threads=args.threads, arch=args.arch, precision=args.precision)
+                    threads=args.threads, arch=args.arch, precision=args.precision,
+                    allow_long=getattr(args, "allow_long", False))
     except InputError as exc:
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
