@@ -99,7 +99,7 @@ def test_history_as_a_table(run):
     h = run.history
     n = len(h["step"])
     assert all(isinstance(v, np.ndarray) and v.shape == (n,) for v in h.values())
-    pd = pytest.importorskip("pandas")
+    import pandas as pd  # a test dependency
     df = pd.DataFrame(run.history)                    # one call
     assert list(df.columns) == run.columns and len(df) == n
     df2 = run.dataframe()

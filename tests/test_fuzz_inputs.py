@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from meshes import grid
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # a test dependency: no silent skip
+from hypothesis import strategies as st
 
-from ti_swdvib import InputError, sanity  # noqa: E402
-from ti_swdvib.scene import (  # noqa: E402
+from ti_swdvib import InputError, sanity
+from ti_swdvib.scene import (
     Choice, Flag, Int, Real, SceneRun, Text, list_scenes, prepare_scene, scene_module)
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -188,15 +188,9 @@ def test_many_draws_step_finitely(name, data):
 
 # ------------------------------------------------------------------ meshes
 def _grid(nx, ny, w, h):
-    x, y = np.meshgrid(np.linspace(0, w, nx + 1), np.linspace(0, h, ny + 1))
-    pts = np.c_[x.ravel(), y.ravel()]
-    cells = []
-    for j in range(ny):
-        for i in range(nx):
-            a = j * (nx + 1) + i
-            b, c, d = a + 1, a + nx + 1, a + nx + 2
-            cells += [[a, b, d], [a, d, c]]
-    return pts, np.array(cells)
+    """(points, cells) of a structured rectangle (tests/meshes.py)."""
+    m = grid(nx, ny, w, h)
+    return np.array(m.points), np.array(m.cells)  # copies: the draws edit them
 
 
 @st.composite
@@ -237,23 +231,24 @@ def _write_mesh(path, pts, cells):
     meshio.write(str(path), meshio.Mesh(np.c_[pts, np.zeros(len(pts))], [("triangle", cells)]))
 
 
-@settings(max_examples=40, **FUZZ)
-@given(m=meshes())
-def test_random_meshes_are_checked(tmp_path_factory, m):
+def _mesh_outcome(tmp_path_factory, m, **kw):
     kind, pts, cells = m
     path = tmp_path_factory.mktemp("mesh") / "m.vtu"
     _write_mesh(path, pts, cells)
-    outcome("uniaxial_tension", {"mesh": str(path)}, steps=0)
+    outcome("uniaxial_tension", {"mesh": str(path)}, **kw)
+
+
+@settings(max_examples=40, **FUZZ)
+@given(m=meshes())
+def test_random_meshes_are_checked(tmp_path_factory, m):
+    _mesh_outcome(tmp_path_factory, m, steps=0)
 
 
 @pytest.mark.slow
 @settings(max_examples=60, **FUZZ)
 @given(m=meshes())
 def test_random_meshes_step_finitely(tmp_path_factory, m):
-    kind, pts, cells = m
-    path = tmp_path_factory.mktemp("mesh") / "m.vtu"
-    _write_mesh(path, pts, cells)
-    outcome("uniaxial_tension", {"mesh": str(path)})
+    _mesh_outcome(tmp_path_factory, m)
 
 
 def test_a_valid_random_mesh_steps_finitely(tmp_path):

@@ -88,6 +88,17 @@ class Ramp(Path):
         return self.amplitude * s
 
 
+def _knots(times, values) -> np.ndarray:
+    """The knot times of a piecewise path as an array, checked: >= 2, as many as values,
+    strictly increasing."""
+    t = np.asarray(times, float)
+    if len(t) < 2 or len(t) != len(values):
+        raise InputError("path", "needs >= 2 times and as many values")
+    if np.any(np.diff(t) <= 0):
+        raise InputError("path", "times must increase strictly")
+    return t
+
+
 @dataclass(frozen=True)
 class PiecewiseLinear(Path):
     """P(t) interpolated linearly through (times [s], values [m]); constant outside."""
@@ -96,11 +107,7 @@ class PiecewiseLinear(Path):
     values: tuple
 
     def __post_init__(self):
-        t = np.asarray(self.times, float)
-        if len(t) < 2 or len(t) != len(self.values):
-            raise InputError("path", "needs >= 2 times and as many values")
-        if np.any(np.diff(t) <= 0):
-            raise InputError("path", "times must increase strictly")
+        _knots(self.times, self.values)
 
     def value(self, t):
         return float(np.interp(t, self.times, self.values))
@@ -128,11 +135,7 @@ class SmoothPiecewise(Path):
     stop: bool = False
 
     def __post_init__(self):
-        t = np.asarray(self.times, float)
-        if len(t) < 2 or len(t) != len(self.values):
-            raise InputError("path", "needs >= 2 times and as many values")
-        if np.any(np.diff(t) <= 0):
-            raise InputError("path", "times must increase strictly")
+        t = _knots(self.times, self.values)
         if not self.blend > 0:
             raise InputError("blend", f"must be > 0 s (got {self.blend})")
         if self.blend > 0.5 * float(np.diff(t).min()):
