@@ -102,5 +102,6 @@ def test_three_point_bending_case2_coarse():
     s = run.summary()
     assert "post-peak drop" in reason
     assert s["ligament_cells_over_crack_band_limit"] == 0
-    assert s["peak_load"] > 0 and s["deflection_at_peak"] > 0
+    assert s["deflection_at_peak"] > 0
+    assert s["peak_load"] == pytest.approx(132935.0, rel=1e-5)  # measured, regularization cell
     assert set(("load", "deflection")) <= set(run.history)

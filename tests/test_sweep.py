@@ -89,12 +89,15 @@ def test_dip_sweep_writes_results_and_pictures(local):
 
 
 def test_peak_stress_falls_as_the_dip_rises(local):
-    """Peak-vs-dip ordering only (the values belong to the scene): a pre-crack along the
-    load (dip 0) weakens the specimen least, one across it (dip 90) most."""
+    """Peak-vs-dip ordering: a pre-crack along the load (dip 0) weakens the specimen least,
+    one across it (dip 90) most; and the three peaks pinned."""
     _, rows = local
     peaks = [r["peak_stress"] for r in rows]  # dips 0, 45, 90
     assert peaks[0] > peaks[1] > peaks[2], peaks
     assert peaks[0] > 1.1 * peaks[2], peaks
+    # pinned as measured (regularization "cell", fast-math f64: relative 1e-5, a physics
+    # change moves them by far more)
+    assert peaks == pytest.approx([3.127860e6, 1.764144e6, 1.586122e6], rel=1e-5)
 
 
 def test_default_rate_is_quasi_static_on_the_coarse_mesh(local):
