@@ -213,10 +213,29 @@ class Material:
         (elastic up to eps_b)."""
         if self.G_F is None or math.isinf(self.eps_b):
             return math.inf
-        m = self if plasticity else self.replace(eps_y=self.eps_b, f_t=None)
         if self.regularization == "cell":
-            return 2.0 * self.G_F * self.E_plane / uniaxial_strength(m) ** 2
-        return m.gamma_N * 3.0 * m.G_F / (2.0 * m.K2 * m.eps_hat ** 2)
+            *_, band, s0 = _cell_constants(self, plasticity)
+            return band / s0
+        ey = self.eps_y if plasticity else self.eps_b
+        return _paper_limit(self, ey + self.alpha * (self.eps_b - ey))
+
+
+def _cell_constants(m: Material, plasticity: bool):
+    """(eps_y, eps_b, f_t [Pa], band [m], s0) of regularization "cell" with the bond law the
+    kernels use (elastic up to eps_b without the plasticity effect, scaled to f_t if the
+    material asks for it); the crack-band limit is band / s0 = 2 G_F E' / f_t^2."""
+    eps_y = m.eps_y if plasticity else m.eps_b
+    eps_b = m.eps_b
+    if m.f_t is not None and not plasticity:
+        eps_b = eps_y = m.eps_b * m.f_t / uniaxial_strength(m, plasticity=False)
+    f_t = uniaxial_strength(m.replace(eps_y=eps_y, eps_b=eps_b, f_t=None))
+    band = 0.0 if m.G_F is None else 2.0 * m.G_F / f_t
+    return eps_y, eps_b, f_t, band, f_t / m.E_plane
+
+
+def _paper_limit(m: Material, eps_hat: float) -> float:
+    """Crack-band limit [m] of Eq. 7 per bond: sqrt(V) <= (gamma/N) 3 G_F / (2 K2 eps_hat^2)."""
+    return m.gamma_N * 3.0 * m.G_F / (2.0 * m.K2 * eps_hat ** 2)
 
 
 def _bond_directions(n=_N_DIRECTIONS):
@@ -324,6 +343,8 @@ class Calibration:
     alpha: float
     eps_theta: float
     snapback_cells: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: the crack-band limit [m] of these effects (Material.max_cell_size), inf without G_F
+    crack_band_limit: float = math.inf
     regularization: str = "paper"
     kappa0: float = math.inf
     s0: float = 0.0
@@ -381,19 +402,16 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
     eps_hat = eps_y + alpha * (eps_b - eps_y)
     snap = np.zeros(0, np.int64)
     soft = {}
+    lim = math.inf  # the crack-band limit [m], inf without fracture energy
     if fracture and math.isfinite(eps_b) and m.regularization == "cell":
-        if m.f_t is not None and not plasticity:
-            # the strength asked for, with the bond law the kernels use (elastic to eps_b)
-            eps_b = eps_y = m.eps_b * m.f_t / uniaxial_strength(m, plasticity=False)
-        f_t = uniaxial_strength(m.replace(eps_y=eps_y, eps_b=eps_b, f_t=None))
-        band = 0.0 if m.G_F is None else 2.0 * m.G_F / f_t
+        eps_y, eps_b, f_t, band, s0 = _cell_constants(m, plasticity)
         c_tr, c_1 = onset_coefficients(m)
-        soft = dict(regularization="cell", kappa0=float(eps_b), s0=f_t / m.E_plane,
+        soft = dict(regularization="cell", kappa0=float(eps_b), s0=s0,
                     band=float(band), f_t=float(f_t), c_tr=c_tr, c_1=c_1)
         if m.G_F is not None:
             # a cell wider across the crack than the limit would snap back: it fails at the
             # peak (kappa_f = kappa0) and dissipates less than G_F
-            lim = band / soft["s0"]
+            lim = band / s0
             widest = l0.max(axis=1)
             snap = np.nonzero(widest > lim)[0]
             if len(snap):
@@ -417,10 +435,10 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
         with np.errstate(divide="ignore"):
             eps_f = (1.0 - alpha) * (eps_b - eps_y) + \
                 m.gamma_N * 2.0 * m.G_F * np.sqrt(area)[:, None] * t / (f_b * l0)
+        lim = _paper_limit(m, eps_hat)
         bad = eps_f < eps_b
         if np.any(bad):
             snap = np.nonzero(bad.any(axis=1))[0]
-            lim = m.gamma_N * 3.0 * m.G_F / (2.0 * m.K2 * eps_hat ** 2)
             msg = (f"{len(snap)} of {len(cells)} cells are larger than the crack-band limit "
                    f"sqrt(area) <= {lim:.3g} m for G_F = {m.G_F:g} J/m^2 (largest here "
                    f"{np.sqrt(area.max()):.3g} m): their bonds fail at the peak (eps_f = eps_b) "
@@ -435,4 +453,4 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
     return Calibration(l0=l0, k=k, eps_f=eps_f, theta0=theta0, lam=lam, area=area,
                        node_mass=node_mass, eps_y=float(eps_y), eps_b=float(eps_b),
                        alpha=float(alpha), eps_theta=float(eps_theta), snapback_cells=snap,
-                       **soft)
+                       crack_band_limit=float(lim), **soft)

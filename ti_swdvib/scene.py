@@ -626,7 +626,7 @@ class SceneRun:
             "energy_balance_error": float(np.nanmax(np.abs(bal))) if len(bal) else None,
             "crack_band_warnings": self.crack_band_warnings,
             "crack_band_cells": int(len(sim.cal.snapback_cells)),
-            "crack_band_limit": sc.material.max_cell_size(),
+            "crack_band_limit": sim.cal.crack_band_limit,
             "largest_cell": float(np.sqrt(sim.cal.area.max())),
             "timing": {"build_s": self.timing["build_s"], "compile_s": self.timing["compile_s"],
                        "run_s": self.timing["run_s"], "cell_steps_per_s": cell_steps,
