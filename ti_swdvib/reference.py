@@ -266,7 +266,7 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
         eps_p[:, e] = np.where(frozen | failed, eps_p[:, e], ep_u)
         a_new = np.where(frozen | failed, a_e, a_u)
         alive = np.where(a_new, alive, alive & ~(1 << e))
-        w_now += np.where(frozen, k[:, e] * l0[:, e] ** 2 * (0.5 * el ** 2 - C), 0.0)
+        w_now += np.where(frozen & a_new, k[:, e] * l0[:, e] ** 2 * (0.5 * el ** 2 - C), 0.0)
         F = (k[:, e] * l0[:, e] * g / l)[:, None] * d
         f[:, j] -= F
         f[:, i] += F

@@ -151,19 +151,16 @@ class ForcePass:
         return om, om_old, kap, grew, alive
 
     @ti.func
-    def _elastic_energy_before(self, c, nid, ep, alive):
-        """Undamaged elastic energy [J] of cell c at the previous step's displacements,
-        with its bonds' plastic strains ep and the bonds and corners alive in ``alive``:
-        the start of the trapezoid of the dissipation in the step a cell starts to soften
-        (a cell that fails at once, Case I, releases the mean of the two ends). Only what
-        softening takes counts: the bonds' energy above their closure, and the corners."""
-        x, l, eps, dth, Xr, ur = self._kinematics(c, nid, True)
+    def _softened_energy(self, c, eps, dth, ep, alive):
+        """What softening takes from cell c [J]: its bonds' elastic energy above their
+        closure (k l0^2 (el^2 / 2 - C)) and its corners' energy, over the bonds and corners
+        alive in ``alive``; D growing by dD dissipates it times dD."""
         l0, k = self.l0[c], self.k[c]
         w = 0.0 * l0[0]
         for e in ti.static(range(self.NB)):
             if (alive >> e) & 1 == 1:
                 el = eps[e] - ep[e]
-                c_, C = closure(el, self.delta)  # what softening takes: el^2 / 2 - C
+                c_, C = closure(el, self.delta)
                 w += k[e] * l0[e] * l0[e] * (0.5 * el * el - C)
         if ti.static(self.angles):
             lam = self.lam[c]
@@ -184,15 +181,14 @@ class ForcePass:
         alive_in = alive
         plastic_step = False
         # cell softening: the bonds of a softening cell act between their intact response
-        # and a compression-only closure, weighted by om = 1 - D, its corners with om; w0 is
-        # what a growing D takes from them, which it dissipates. Compressed bonds keep
+        # and a compression-only closure, weighted by om = 1 - D, its corners with om (what
+        # a growing D takes from them it dissipates: _softened_energy). Compressed bonds keep
         # their stiffness, also once the cell has failed (a crack closes: rock is far
         # stronger in compression)
         one = ti.cast(1.0, self.real)
         om, om_old, kap, grew = one, one, 0.0 * one, False
         frozen = False
         failed = False
-        w0 = 0.0 * one
         if ti.static(self.cell_softening):
             om, om_old, kap, grew, alive = self._softening(c, alive, Xr, ur, update)
             frozen = (alive & ti.static(self.softening_bit)) != 0
@@ -213,9 +209,6 @@ class ForcePass:
                     if failed:
                         o = 0.0 * om
                     g = o * el + (1.0 - o) * c_
-                    if ti.static(update):
-                        if frozen:
-                            w0 += k[e] * l0[e] * l0[e] * (0.5 * el * el - C)
                 else:
                     g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self.eps_y,
                                               self.eps_b, self.alpha, self.plasticity,
@@ -260,9 +253,6 @@ class ForcePass:
                             on = False
                 torque = lam * dth
                 if ti.static(self.cell_softening):
-                    if ti.static(update):
-                        if frozen and on:
-                            w0 += 0.5 * lam * dth * dth
                     torque *= om
                 if not on:
                     torque = 0.0
@@ -272,12 +262,14 @@ class ForcePass:
                 fs[I, :] -= fJ + fK
         if ti.static(self.cell_softening and update):
             if frozen:
+                w0 = self._softened_energy(c, eps, dths, ep, alive)
                 if grew:
                     w_prev = w0
                     if (alive_in & ti.static(self.softening_bit)) != 0:
                         w_prev = self.w0[c]
-                    else:  # the onset: the plastic strains are those of the last step
-                        w_prev = self._elastic_energy_before(c, nid, ep, alive_in)
+                    else:  # the onset: from the last step's configuration and eps_p
+                        xp, lp, eps_prev, dth_prev, Xp, up = self._kinematics(c, nid, True)
+                        w_prev = self._softened_energy(c, eps_prev, dth_prev, ep, alive_in)
                     self.kappa[c] = kap
                     released += 0.5 * (w_prev + w0) * (om_old - om)
                     if om <= 0.0:
