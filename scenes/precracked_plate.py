@@ -61,8 +61,9 @@ Effects: angles, plasticity, damping (no fracture).
 import numpy as np
 
 from ti_swdvib.loading import SmoothPiecewise, edge_nodes
+from ti_swdvib.params import Real, validate
 from ti_swdvib.scene import (
-    Real, Scene, axial_frequency, material_of, material_params, uniaxial_supports, validate)
+    Scene, axial_frequency, material_of, material_params, uniaxial_supports)
 
 PARAMS = {
     "width": (0.1, "m", "plate width", Real(0.0, 10.0, open_lo=True)),
@@ -222,12 +223,5 @@ def build(**params) -> Scene:
 
 
 if __name__ == "__main__":
-    import json
-    import sys
-
-    from ti_swdvib.cli import parse_sets
-    from ti_swdvib.scene import load_scene
-
-    run = load_scene(__file__, **parse_sets(sys.argv[1:]))
-    run.run()
-    print(json.dumps({k: v for k, v in run.summary().items() if k not in ("versions",)}, indent=1, default=str))
+    from ti_swdvib.runner import main
+    raise SystemExit(main(__file__))

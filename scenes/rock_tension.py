@@ -44,9 +44,10 @@ Effects: angles, plasticity, fracture (+ damping in quasi-static mode).
 """
 
 from ti_swdvib.loading import edge_nodes
+from ti_swdvib.params import Real, validate
 from ti_swdvib.scene import (
-    Real, Scene, expected_time, loading_params, material_of, material_params,
-    steady_loading, uniaxial_supports, validate)
+    Scene, expected_time, loading_params, material_of, material_params, steady_loading,
+    uniaxial_supports)
 
 PARAMS = {
     "width": (0.05, "m", "specimen width", Real(0.0, 10.0, open_lo=True)),
@@ -97,12 +98,5 @@ def build(**params) -> Scene:
 
 
 if __name__ == "__main__":
-    import json
-    import sys
-
-    from ti_swdvib.cli import parse_sets
-    from ti_swdvib.scene import load_scene
-
-    run = load_scene(__file__, **parse_sets(sys.argv[1:]))
-    run.run()
-    print(json.dumps({k: v for k, v in run.summary().items() if k not in ("versions",)}, indent=1, default=str))
+    from ti_swdvib.runner import main
+    raise SystemExit(main(__file__))

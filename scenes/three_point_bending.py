@@ -60,9 +60,9 @@ import math
 
 import numpy as np
 
+from ti_swdvib.params import Choice, Real, validate
 from ti_swdvib.scene import (
-    Choice, Real, Scene, expected_time, loading_params, material_of, material_params,
-    steady_loading, validate)
+    Scene, expected_time, loading_params, material_of, material_params, steady_loading)
 
 PARAMS = {
     "case": (1, "-", "1: no fracture energy (Case I); 2: with G_F (Case II)", Choice(1, 2)),
@@ -143,12 +143,5 @@ def build(**params) -> Scene:
 
 
 if __name__ == "__main__":
-    import json
-    import sys
-
-    from ti_swdvib.cli import parse_sets
-    from ti_swdvib.scene import load_scene
-
-    run = load_scene(__file__, **parse_sets(sys.argv[1:]))
-    run.run()
-    print(json.dumps({k: v for k, v in run.summary().items() if k not in ("versions",)}, indent=1, default=str))
+    from ti_swdvib.runner import main
+    raise SystemExit(main(__file__))

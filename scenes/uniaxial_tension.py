@@ -40,9 +40,10 @@ import math
 import numpy as np
 
 from ti_swdvib.loading import edge_nodes
+from ti_swdvib.params import Real, Text, validate
 from ti_swdvib.scene import (
-    Real, Scene, Text, expected_time, loading_params, material_of, material_params,
-    steady_loading, uniaxial_supports, validate)
+    Scene, expected_time, loading_params, material_of, material_params, steady_loading,
+    uniaxial_supports)
 
 PARAMS = {
     "width": (0.05, "m", "specimen width (ignored with mesh)", Real(0.0, 10.0, open_lo=True)),
@@ -98,12 +99,5 @@ def build(**params) -> Scene:
 
 
 if __name__ == "__main__":
-    import json
-    import sys
-
-    from ti_swdvib.cli import parse_sets
-    from ti_swdvib.scene import load_scene
-
-    run = load_scene(__file__, **parse_sets(sys.argv[1:]))
-    run.run()
-    print(json.dumps({k: v for k, v in run.summary().items() if k not in ("versions",)}, indent=1, default=str))
+    from ti_swdvib.runner import main
+    raise SystemExit(main(__file__))

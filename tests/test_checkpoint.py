@@ -3,7 +3,7 @@ run bit for bit; Ctrl-C stops with a checkpoint and a summary saying so.
 
 The kill points are steps, not wall-clock times: the runner sends itself the signal at the
 first history sample at or after step N when TI_SWDVIB_SIGNAL_AT="KILL@N" / "INT@N"
-(ti_swdvib.scene.SceneRun), after that sample's row and before its checkpoint. The
+(ti_swdvib.runner.SceneRun), after that sample's row and before its checkpoint. The
 reference run takes 13376 steps (samples every 64, checkpoints at 1536, 3072, 4608, ...).
 """
 import json

@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from ti_swdvib import __version__
-from ti_swdvib.cli import main, parse_value, slug
+from ti_swdvib.cli import main, slug
 from ti_swdvib.output import read_csv
-from ti_swdvib.scene import BASE_COLUMNS
+from ti_swdvib.params import parse_value
+from ti_swdvib.runner import BASE_COLUMNS
 
 
 def test_parse_value_is_data_not_code():
@@ -90,3 +91,70 @@ def test_version(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--version"])
     assert e.value.code == 0 and __version__ in capsys.readouterr().out
+
+
+#: the layers of the command and scene code, top down; every other module of the package
+#: (simulation, physics, output, plots, render, ...) lies below them all
+LAYERS = {"cli": 4, "sweep": 3, "bench": 3, "convergence": 3, "runner": 2, "scene": 1,
+          "params": 0}
+
+
+def _imports(path):
+    """The ti_swdvib modules a file imports, anywhere in it (function level included)."""
+    import ast
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if node.level == 1:
+                names = [mod] if mod else [a.name for a in node.names]
+            elif mod == "ti_swdvib" or mod.startswith("ti_swdvib."):
+                names = [mod[len("ti_swdvib."):]] if "." in mod else [a.name for a in node.names]
+            else:
+                continue
+            out.update(n.split(".")[0] for n in names)
+        elif isinstance(node, ast.Import):
+            out.update(a.name.split(".")[1] for a in node.names
+                       if a.name.startswith("ti_swdvib."))
+    return out
+
+
+def test_nothing_imports_upward():
+    """cli -> sweep/bench -> runner -> scene -> params, everything else below them; scene
+    files use the runner (their ``__main__``), scene and params, never the commands."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    below = -1
+    for path in sorted((root / "ti_swdvib").rglob("*.py")):
+        name = path.stem if path.parent.name == "ti_swdvib" else path.parent.name
+        if name == "__init__":
+            continue
+        mine = LAYERS.get(name, below)
+        for dep in _imports(path):
+            assert LAYERS.get(dep, below) <= mine, f"{path.name} imports {dep} (a layer above)"
+    for path in sorted((root / "scenes").glob("*.py")):
+        deps = _imports(path)
+        assert not deps & {"cli", "sweep", "bench", "convergence"}, (path.name, deps)
+        assert "runner" in deps, path.name  # python scenes/NAME.py runs through runner.main
+
+
+def test_atomic_path_replaces_whole_files_only(tmp_path):
+    """output.atomic_path, the one way files are replaced: a block that fails leaves the
+    old file and no temporary; one that ends puts the new file in place, readable."""
+    import os
+
+    from ti_swdvib.output import atomic_path, write_text_atomic
+    target = tmp_path / "sub" / "a.txt"
+    write_text_atomic(target, "old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            assert tmp.endswith(".txt") and os.path.dirname(tmp) == str(target.parent)
+            open(tmp, "w").write("half")
+            raise RuntimeError("writer died")
+    assert target.read_text() == "old" and sorted(os.listdir(target.parent)) == ["a.txt"]
+    with atomic_path(target, suffix=".tmp.txt") as tmp:
+        open(tmp, "w").write("new")
+    assert target.read_text() == "new" and sorted(os.listdir(target.parent)) == ["a.txt"]
+    mask = os.umask(0)
+    os.umask(mask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~mask  # as the umask allows, not 0600

@@ -30,8 +30,9 @@ from hypothesis import HealthCheck, given, settings  # a test dependency: no sil
 from hypothesis import strategies as st
 
 from ti_swdvib import InputError, sanity
-from ti_swdvib.scene import (
-    Choice, Flag, Int, Real, SceneRun, Text, list_scenes, prepare_scene, scene_module)
+from ti_swdvib.params import Choice, Flag, Int, Real, Text
+from ti_swdvib.runner import SceneRun
+from ti_swdvib.scene import list_scenes, prepare_scene, scene_module
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = list_scenes()

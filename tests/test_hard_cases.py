@@ -23,7 +23,8 @@ from ti_swdvib.integrator import critical_dt
 from ti_swdvib.loading import SteadyRate, edge_nodes
 from ti_swdvib.material import calibrate
 from ti_swdvib.mesh import Mesh
-from ti_swdvib.scene import axial_frequency, load_scene
+from ti_swdvib.runner import load_scene
+from ti_swdvib.scene import axial_frequency
 from ti_swdvib.simulation import Simulation
 
 #: a stiff brittle rock (Case I when G_F is None)

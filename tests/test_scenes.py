@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from ti_swdvib import InputError, load_scene
-from ti_swdvib.scene import scene_module, validate
+from ti_swdvib.params import validate
+from ti_swdvib.scene import scene_module
 
 SCENES = ("uniaxial_tension", "rock_tension", "three_point_bending", "precracked_plate")
 
@@ -105,3 +106,26 @@ def test_three_point_bending_case2_coarse():
     assert s["deflection_at_peak"] > 0
     assert s["peak_load"] == pytest.approx(132935.0, rel=1e-5)  # measured, regularization cell
     assert set(("load", "deflection")) <= set(run.history)
+
+
+def test_a_scene_file_runs_as_a_script(capsys):
+    """``python scenes/NAME.py KEY=VALUE ...`` (or ``--set KEY=VALUE``) runs the scene
+    through ti_swdvib.runner.main and prints its summary; bad input is one line, status 2."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from ti_swdvib.runner import main
+    path = Path(scene_module("uniaxial_tension").__file__)
+    assert main(path, ["--set", "hh=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: hh: unknown parameter; did you mean 'h'")
+    assert main(path, ["h"]) == 2 and "--set: expected key=value" in capsys.readouterr().err
+    assert main(path, ["--help"]) == 0 and "strain_rate = 0.3 [1/s]" in capsys.readouterr().out
+    p = subprocess.run([sys.executable, str(path), "h=0.02", "--set", "strain_max=1e-4"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout[p.stdout.index("{"):])  # after Taichi's banner
+    assert s["status"] == "complete" and s["params"]["h"] == 0.02
+    assert s["params"]["strain_max"] == 1e-4 and s["final_strain"] >= 1e-4

@@ -1,6 +1,6 @@
 """Parameter sweeps (ti_swdvib.sweep): a coarse 3-case dip sweep on the local process pool,
-resuming, a failing case, the command line (dry run, bad input) and the same sweep on a
-Dask LocalCluster."""
+resuming, a failing case, the command line (dry run, bad input), coupled parameters
+(--zip) and the same sweep on a Dask LocalCluster."""
 import argparse
 import json
 import math
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from ti_swdvib.errors import InputError
-from ti_swdvib.sweep import add_parser, case_names, cli_main, parse_grid, plan, read_results, sweep
+from ti_swdvib.sweep import (
+    add_parser, case_names, cli_main, parse_grid, parse_zip, plan, read_results, sweep)
 
 #: coarse and quick: ~500 cells, the peak within ~12k-24k steps
 COARSE = {"h": 6e-3, "h_tip": 2e-3}
@@ -151,6 +152,73 @@ def test_bad_parameter_is_one_line_before_anything_runs(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_zip_sweeps_coupled_parameters_with_the_grid(tmp_path, capsys):
+    """--zip / zipped=: value i of each list goes into case i; the cases are the product of
+    the grid with the zipped tuples; unequal lists are one line naming the parameter."""
+    assert parse_zip(["eps_y=1e-3,1.5e-3", "eps_b=3e-3,3.5e-3"]) == \
+        {"eps_y": [1e-3, 1.5e-3], "eps_b": [3e-3, 3.5e-3]}
+    p = plan("uniaxial_tension", {"alpha": [0, 0.2]},
+             zipped={"eps_y": [1e-3, 1.5e-3], "eps_b": [3e-3, 3.5e-3]})
+    assert [c["grid"] for c in p["cases"]] == [
+        {"alpha": 0, "eps_y": 1e-3, "eps_b": 3e-3}, {"alpha": 0, "eps_y": 1.5e-3, "eps_b": 3.5e-3},
+        {"alpha": 0.2, "eps_y": 1e-3, "eps_b": 3e-3}, {"alpha": 0.2, "eps_y": 1.5e-3, "eps_b": 3.5e-3}]
+    assert p["swept"] == ["alpha", "eps_y", "eps_b"] and p["axes"] == [["alpha"], ["eps_y", "eps_b"]]
+    assert p["cases"][1]["full"]["eps_b"] == 3.5e-3 and p["cases"][1]["full"]["alpha"] == 0
+    two = plan("uniaxial_tension", zipped=[{"eps_y": [1e-3, 2e-3], "eps_b": [3e-3, 4e-3]},
+                                           {"alpha": [0.1, 0.3], "nu": [0.2, 0.25]}])
+    assert len(two["cases"]) == 4
+    assert two["cases"][1]["grid"] == {"eps_y": 1e-3, "eps_b": 3e-3, "alpha": 0.3, "nu": 0.25}
+    out = tmp_path / "bad"
+    assert _cli(["sweep", "uniaxial_tension", "--zip", "eps_y=1e-3,1.5e-3", "eps_b=3e-3",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: eps_b: --zip lists must have the same "
+                                               "length") and "eps_y has 2" in err[0], err
+    for bad, msg in ((["--zip", "eps_y=1e-3", "eps_b=3e-3", "--grid", "eps_y=2e-3"], "swept twice"),
+                     (["--zip", "eps_y=1e-3,1e-3", "eps_b=3e-3,3e-3"], "given twice"),
+                     (["--zip", "eps_y=1e-3", "eps_b=3e-3", "--set", "eps_b=4e-3"], "both swept"),
+                     (["--zip", "eps_yy=1e-3"], "did you mean 'eps_y'"),
+                     (["--zip", "eps_y"], "--zip: expected key=v1,v2")):
+        assert _cli(["sweep", "uniaxial_tension", *bad, "--out", str(out)]) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], (bad, err)
+    assert not out.exists()
+    with pytest.raises(InputError, match="^eps_b: --zip lists"):
+        sweep("uniaxial_tension", zipped={"eps_y": [1e-3, 2e-3], "eps_b": [3e-3]}, out=out)
+
+
+def test_zipped_cases_run_with_their_parameters(tmp_path, capsys):
+    """A coarse zipped sweep from the command line (eps_b = eps_y + 2e-3, as in Fig. 2b),
+    times a one-value grid: each case runs with its pair, and the pair changes the
+    response."""
+    out = tmp_path / "zip"
+    argv = ["sweep", "uniaxial_tension", "--zip", "eps_y=2e-4,3e-4", "eps_b=2.2e-3,2.3e-3",
+            "--grid", "alpha=0.2", "--set", "h=8e-3", "--set", "strain_max=4e-4",
+            "--workers", "1", "--quiet", "--out", str(out)]
+    assert _cli(argv) == 0
+    table = read_results(out / "results.csv")
+    assert [t["case"] for t in table] == ["alpha=0.2_eps_y=0.0002_eps_b=0.0022",
+                                          "alpha=0.2_eps_y=0.0003_eps_b=0.0023"]
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    assert header[:6] == ["case", "alpha", "eps_y", "eps_b", "h", "strain_max"]
+    for t, (ey, eb) in zip(table, [(2e-4, 2.2e-3), (3e-4, 2.3e-3)]):
+        assert t["status"] == "complete" and (t["alpha"], t["eps_y"], t["eps_b"]) == (0.2, ey, eb)
+        s = json.loads((out / t["case"] / "summary.json").read_text())
+        assert (s["params"]["alpha"], s["params"]["eps_y"], s["params"]["eps_b"]) == (0.2, ey, eb)
+        assert (s["material"]["eps_y"], s["material"]["eps_b"]) == (ey, eb)
+        assert s["peak_stress"] == t["peak_stress"]
+    # yielding earlier, the lower pair carries less stress at the same strain
+    assert table[0]["peak_stress"] < 0.9 * table[1]["peak_stress"]
+    sj = json.loads((out / "sweep.json").read_text())
+    assert sj["zip"] == [{"eps_y": [2e-4, 3e-4], "eps_b": [2.2e-3, 2.3e-3]}]
+    assert sj["grid"] == {"alpha": [0.2]}
+    for name in ("peak_stress_vs_alpha.png", "stress_strain_all.png"):
+        assert (out / name).read_bytes()[:8] == PNG, name
+    assert _cli([*argv[:-2], "--out", str(out), "--dry-run"]) == 0  # resumable: both done
+    text = capsys.readouterr().out
+    assert "2 cases" in text and text.count("done") == 2 and "0 to run" in text
+
+
 def test_failing_case_is_recorded_and_the_others_finish(tmp_path):
     out = tmp_path / "fail"
     missing = str(tmp_path / "missing.msh")  # passes validation (a path), fails the build
@@ -165,6 +233,9 @@ def test_failing_case_is_recorded_and_the_others_finish(tmp_path):
     assert s["status"] == "failed"
     table = read_results(out / "results.csv")
     assert [t["status"] for t in table] == ["complete", "failed"]
+    # one long-lived worker ran both cases, one after the other
+    pids = {json.loads((out / r["case"] / "sweep_case.json").read_text())["pid"] for r in rows}
+    assert len(pids) == 1
     # rerun: the failed case runs again (and fails again), the finished one is skipped
     again = sweep("uniaxial_tension", grid, fixed, out=out, workers=1, progress=False)
     assert again.ran == 1 and again.skipped == 1 and again[0]["peak_stress"] == ok["peak_stress"]
@@ -188,3 +259,24 @@ def test_dask_local_cluster_gives_the_same_bits(local, tmp_path):
             assert a[k] == b[k] or (math.isnan(a[k]) and math.isnan(b[k]))
     rec = json.loads((tmp_path / "dask" / "dip=45" / "sweep_case.json").read_text())
     assert rec["status"] == "complete" and rec["threads"] == 1
+
+
+def test_the_fig2_commands_of_the_docs_parse(capsys, tmp_path):
+    """Every sweep command in docs/sensitivity.md (the paper's Fig. 2 study) parses and
+    lists its cases, eps_b = eps_y + 2e-3 in each case of Fig. 2b."""
+    import shlex
+    from pathlib import Path
+    doc = Path(__file__).resolve().parent.parent / "docs" / "sensitivity.md"
+    commands = [shlex.split(line.strip())[1:] for line in doc.read_text().splitlines()
+                if line.strip().startswith("ti-swdvib sweep ")]
+    assert len(commands) >= 3
+    for argv in commands:
+        argv = argv[:argv.index("--out")] + ["--out", str(tmp_path / argv[argv.index("--out") + 1])]
+        assert _cli(argv + ["--dry-run"]) == 0, argv
+        assert "to run" in capsys.readouterr().out
+    b = plan("uniaxial_tension", params={"alpha": 0.2},
+             zipped=parse_zip([a for a in commands[0] if a.startswith("eps_")]))
+    assert len(b["cases"]) == 4
+    for c in b["cases"]:
+        assert c["full"]["eps_b"] == pytest.approx(c["full"]["eps_y"] + 2e-3, rel=1e-12)
+    assert not any(tmp_path.iterdir())  # a dry run writes nothing

@@ -15,9 +15,12 @@ def __getattr__(name):
     if name == "Mesh":
         from .mesh import Mesh
         return Mesh
-    if name in ("load_scene", "Scene"):
-        from . import scene
-        return getattr(scene, name)
+    if name == "load_scene":
+        from .runner import load_scene
+        return load_scene
+    if name == "Scene":
+        from .scene import Scene
+        return Scene
     raise AttributeError(name)
 
 

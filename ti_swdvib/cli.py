@@ -16,48 +16,7 @@ import sys
 from pathlib import Path
 
 from .errors import InputError
-
-_INT = re.compile(r"^[+-]?\d+$")
-
-
-def parse_value(text: str):
-    """A --set value as data: int, float, bool, None or str (never evaluated as code)."""
-    s = text.strip()
-    low = s.lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    if low in ("none", "null"):
-        return None
-    if _INT.match(s):
-        return int(s)
-    try:
-        v = float(s)
-    except ValueError:
-        return text
-    return v
-
-
-def split_assignment(item: str, flag: str, form: str = "key=value"):
-    """'key=text' -> (key, text), with one-line errors naming ``flag``."""
-    if "=" not in item:
-        raise InputError(flag, f"expected {form} (got {item!r})")
-    k, v = item.split("=", 1)
-    k = k.strip()
-    if not k.isidentifier():
-        raise InputError(flag, f"bad parameter name {k!r}")
-    return k, v
-
-
-def parse_sets(items) -> dict:
-    """["k=v", ...] -> {k: parsed v}."""
-    out = {}
-    for item in items or ():
-        k, v = split_assignment(item, "--set")
-        out[k] = parse_value(v)
-    return out
-
+from .params import parse_sets
 
 def slug(params: dict) -> str:
     if not params:
@@ -157,7 +116,8 @@ def _check_out_folder(out: Path, meta: dict):
 
 def cmd_run(args) -> int:
     from .output import write_json
-    from .scene import load_scene, scene_module
+    from .runner import load_scene
+    from .scene import scene_module
     params = parse_sets(args.sets)
     mod = scene_module(args.scene)  # errors early
     name = Path(args.scene).stem
@@ -184,7 +144,7 @@ def cmd_run(args) -> int:
 
 
 def _add_recorders(run, out, args):
-    from .scene import DEFAULT_MAGNIFY, FieldRecorder, MovieRecorder
+    from .runner import DEFAULT_MAGNIFY, FieldRecorder, MovieRecorder
     if args.magnify is not None and not args.magnify >= 0:
         raise InputError("--magnify", f"must be >= 0 (got {args.magnify})")
     if (args.frames or args.gif) and not args.movie:
@@ -200,7 +160,7 @@ def _add_recorders(run, out, args):
 
 def cmd_resume(args) -> int:
     import json
-    from .scene import load_scene
+    from .runner import load_scene
     out = Path(args.dir)
     if not (out / RUN_META).is_file():
         raise InputError("dir", f"{out} holds no ti-swdvib run ({RUN_META} missing)")

@@ -43,7 +43,7 @@ def _run(scene, params, precision="f64", dt_safety=None, probe=False):
     """(run, summary, wall [s]) of one case; with ``probe`` the crack-tip probe records
     where cells first crack (initiation angles) and the path angles are taken at the end."""
     from .probes import CrackTipProbe
-    from .scene import load_scene
+    from .runner import load_scene
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -243,7 +243,8 @@ def rewrite(out: str) -> list[dict]:
 
 def write_reports(out, rows, levels, quick):
     """Sequences, errors, the CSVs, the plot and REPORT.md of measured rows."""
-    from .bench import _atomic_text, _write_csv
+    from .bench import _write_csv
+    from .output import write_text_atomic
 
     seqs = _analyse(rows)
     default = [r for r in rows if r["case"] == "rock_tension" and r["sequence"] == "h"
@@ -255,7 +256,7 @@ def write_reports(out, rows, levels, quick):
     _write_csv(os.path.join(out, "accuracy.csv"), rows)
     _write_csv(os.path.join(out, "sequences.csv"), seqs)
     _plot(os.path.join(out, "accuracy.png"), rows, seqs)
-    _atomic_text(os.path.join(out, "REPORT.md"), _report(rows, seqs, quick))
+    write_text_atomic(os.path.join(out, "REPORT.md"), _report(rows, seqs, quick))
     return rows
 
 
@@ -264,6 +265,8 @@ def _plot(path, rows, seqs):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .plots import save_figure
 
     panels = [("rock_tension", 90.0, "h", "rock_tension dip 90: peak stress [MPa]", 1e-6),
               ("rock_tension", 45.0, "h", "rock_tension dip 45: peak stress [MPa]", 1e-6),
@@ -293,10 +296,7 @@ def _plot(path, rows, seqs):
         ax.legend(fontsize=7)
     fig.suptitle("refinement sequences (labels: wall time)", fontsize=10)
     fig.tight_layout()
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)
 
 
 def _f(v, spec=".3g"):

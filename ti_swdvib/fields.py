@@ -29,33 +29,38 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from . import runtime
+from .atomic import atomic_path, write_text_atomic
 
 __all__ = ["cell_stress", "principal", "plastic_strain", "FieldSeries", "StressPass", "read_pvd"]
 
-_passes: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-def _make_stress_pass(sim):
+def _make_stress_pass(slot):
     import taichi as ti
+
+    from .state import FieldSet
 
     @ti.data_oriented
     class _StressPass:
-        def __init__(self, sim):
-            self.fp = sim.forces
-            m = sim.n_cells
-            self.n_cells = m
-            self.real = sim.real
-            self.X = sim.model.X
-            self.u = sim.state.u
-            self.cell_nodes = sim.model.cell_nodes
-            self.inv_at = ti.field(sim.real, m)
-            self.inv_at.from_numpy((1.0 / (sim.cal.area * sim.material.thickness))
-                                   .astype(np.float32 if sim.precision == "f32" else np.float64))
-            self.sigma = ti.Vector.field(3, sim.real, m)
+        """The virial stress kernel of a pool slot (compiled once per slot)."""
+
+        def __init__(self, slot):
+            self.fp = slot.forces
+            m = slot.capacity_cells
+            self.n_cells = slot.model.n_cells
+            self.X = slot.model.X
+            self.u = slot.state.u
+            self.cell_nodes = slot.model.cell_nodes
+            self.buffers = FieldSet({"cell": m})
+            self.inv_at = self.buffers.add("inv_at", slot.forces.real, "cell")
+            self.sigma = self.buffers.add("sigma", slot.forces.real, "cell", 3)
+            self.buffers.finalize()
+            self.loaded_for = None  # the lease whose cell areas inv_at holds
+
+        def destroy(self):
+            self.buffers.destroy()
 
         @ti.kernel
         def run(self):
-            for c in range(self.n_cells):
+            for c in range(self.n_cells[0]):
                 fs = self.fp._cell(c, False)
                 nid = self.cell_nodes[c]
                 # positions relative to node 0 (f32 keeps the resolution of u)
@@ -78,23 +83,29 @@ def _make_stress_pass(sim):
                 s = self.inv_at[c]
                 self.sigma[c] = ti.Vector([sxx * s, syy * s, sxy * s])
 
-    return _StressPass(sim)
+    return _StressPass(slot)
 
 
 def StressPass(sim):
-    """The (cached) Taichi stress pass of ``sim``: ``.run()`` fills ``.sigma`` (m,3)."""
+    """The Taichi stress pass of ``sim``'s pool slot, loaded with its cell areas:
+    ``.run()`` fills ``.sigma`` (the first n_cells rows, 3)."""
+    from .state import FieldView
     runtime.check(sim.epoch)
-    p = _passes.get(sim)
-    if p is None:
-        p = _passes[sim] = _make_stress_pass(sim)
+    p = sim._lease.slot.extra("stress", _make_stress_pass)
+    if p.loaded_for is None or p.loaded_for() is not sim._lease:
+        inv = 1.0 / (sim.cal.area * sim.material.thickness)
+        FieldView(p.inv_at, sim.n_cells).from_numpy(
+            inv.astype(np.float32 if sim.precision == "f32" else np.float64))
+        p.loaded_for = weakref.ref(sim._lease)
     return p
 
 
 def cell_stress(sim) -> np.ndarray:
     """Per-cell Cauchy stress (m, 3) [sxx, syy, sxy] [Pa] (see the module docstring)."""
+    from .state import FieldView
     p = StressPass(sim)
     p.run()
-    return p.sigma.to_numpy().astype(np.float64)
+    return FieldView(p.sigma, sim.n_cells).to_numpy().astype(np.float64)
 
 
 def principal(s: np.ndarray):
@@ -113,15 +124,6 @@ def plastic_strain(eps_p: np.ndarray, bond_alive: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- ParaView output
-def _atomic(path, write_to):
-    """Call ``write_to(tmp_path)`` for a temporary file next to ``path``, then move it
-    into place (os.replace): readers never see a partial file."""
-    from .atomic import replacing
-    with replacing(path) as tmp:
-        write_to(tmp)
-    return Path(path)
-
-
 class FieldSeries:
     """A time series of the mesh fields for ParaView: ``<name>_000000.vtu`` ... and the
     collection ``<name>.pvd`` (open the .pvd; ``Warp By Vector`` on ``displacement`` shows
@@ -178,7 +180,8 @@ class FieldSeries:
                                        "velocity": vec3(sim.velocities)},
                            cell_data={k: [np.ascontiguousarray(v)] for k, v in cell.items()})
         fname = f"{self.name}_{len(self.entries):06d}.vtu"
-        _atomic(self.dir / fname, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+        with atomic_path(self.dir / fname) as tmp:
+            meshio.write(tmp, mesh, file_format="vtu")
         self.entries.append((time, fname))
         self._write_pvd()
         return self.dir / fname
@@ -189,7 +192,7 @@ class FieldSeries:
         text = ('<?xml version="1.0"?>\n'
                 '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
                 f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
-        _atomic(self.pvd_path, lambda tmp: Path(tmp).write_text(text))
+        write_text_atomic(self.pvd_path, text)
 
     def close(self):
         if not self.closed:

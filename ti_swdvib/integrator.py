@@ -11,7 +11,7 @@ import numpy as np
 import taichi as ti
 
 from . import reference as ref
-from .state import bind_fields, FREE, MAX_GROUPS
+from .state import FieldSet, bind_fields, FREE, MAX_GROUPS
 
 
 #: steps one launch of the serial stepping kernel may take (the path buffer's rows)
@@ -28,14 +28,16 @@ class Verlet:
     so both give the same bits.
     """
 
-    def __init__(self, topo, model, state, forces, damping: bool, real):
-        self.topo, self.model, self.state = topo, model, state
-        bind_fields(self, topo, model, state)
+    def __init__(self, cell, model, state, forces, damping: bool, real):
+        self.model, self.state = model, state
+        bind_fields(self, cell, model, state)
         self.forces = forces
         self.damping = bool(damping)
         self.real = real
         # load path values of the prescribed groups at t_{n+1} of each step of a batch
-        self.path_buf = ti.field(ti.f64, (BATCH, MAX_GROUPS))
+        self.buffers = FieldSet({"table": (BATCH, MAX_GROUPS)})
+        self.path_buf = self.buffers.add("path_buf", ti.f64, "table")
+        self.buffers.finalize()
 
     @ti.func
     def kick_node(self, i, dt, c, s):
@@ -63,7 +65,7 @@ class Verlet:
 
     @ti.kernel
     def kick_drift(self, dt: float, c: float, s: ti.i32):
-        for i in range(self.n_nodes):
+        for i in range(self.n_nodes[0]):
             self.kick_node(i, dt, c, s)
 
     @ti.kernel
@@ -74,7 +76,7 @@ class Verlet:
         exact math; under fast-math LLVM may contract the fused body differently (measured:
         velocities 1 ulp apart after two steps, displacements 6.9e-12 relative after 2000
         steps with fracture). 7-27 % faster than two launches."""
-        for i in range(self.n_nodes):
+        for i in range(self.n_nodes[0]):
             self.forces.gather_node(i, dt, True)
             self.kick_node(i, dt, c, s)
 
@@ -83,14 +85,14 @@ class Verlet:
         """n whole steps (kick-drift, cell pass, gather) in one launch, every loop serial."""
         ti.loop_config(serialize=True)
         for s in range(n):
-            for i in range(self.n_nodes):
+            for i in range(self.n_nodes[0]):
                 self.kick_node(i, dt, c, s)
             if ti.static(self.forces.atomic):
-                for i in range(self.n_nodes):
+                for i in range(self.n_nodes[0]):
                     self.f[i] = ti.Vector.zero(self.real, self.dim)
-            for cell in range(self.n_cells):
+            for cell in range(self.n_cells[0]):
                 self.forces.cell_store(cell, True)
-            for i in range(self.n_nodes):
+            for i in range(self.n_nodes[0]):
                 self.forces.gather_node(i, dt, True)
 
     @ti.func
@@ -107,16 +109,17 @@ class Verlet:
     @ti.kernel
     def first_bad_node(self) -> ti.i32:
         """Index of the first node with a non-finite displacement or velocity, or -1."""
-        self.bad[None] = self.n_nodes
-        for i in range(self.n_nodes):
+        n = self.n_nodes[0]
+        self.bad[0] = n
+        for i in range(self.n_nodes[0]):
             ok = True
             for d in ti.static(range(self.dim)):
                 if not (self._finite(self.u[i][d]) and self._finite(self.v[i][d])):
                     ok = False
             if not ok:
-                ti.atomic_min(self.bad[None], i)
-        r = self.bad[None]
-        if r == self.n_nodes:
+                ti.atomic_min(self.bad[0], i)
+        r = self.bad[0]
+        if r == n:
             r = -1
         return r
 

@@ -378,9 +378,9 @@ class Mesh:
         pts3[:, :2] = self.points  # most formats expect 3D points
         out = meshio.Mesh(pts3, [("triangle", np.asarray(self.cells))])
         kwargs = {"data_format": "XML"} if suffix in (".xdmf", ".xmf") else {}
-        from .atomic import replacing
+        from .atomic import atomic_path
         try:
-            with replacing(path) as tmp, contextlib.redirect_stdout(io.StringIO()), \
+            with atomic_path(path) as tmp, contextlib.redirect_stdout(io.StringIO()), \
                     contextlib.redirect_stderr(io.StringIO()):
                 meshio.write(tmp, out, **kwargs)
         except (Exception, SystemExit) as exc:

@@ -9,32 +9,28 @@
 
 A folder whose summary.json is missing, or says anything but "complete", is not a
 finished run.
+
+Every file of the package is replaced through ``atomic.atomic_path`` (a temporary file in
+the same folder, then os.replace); ``atomic_write``, ``write_text_atomic``,
+``write_image`` and the writers above are built on it.
 """
 from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write", "write_json", "write_csv", "write_npz", "write_run", "jsonable"]
+from .atomic import (atomic_path, atomic_write, publish, temp_path, write_image,  # noqa: F401
+                     write_text_atomic)
+
+__all__ = ["atomic_path", "temp_path", "publish", "atomic_write", "write_text_atomic",
+           "write_image", "write_json", "write_csv", "write_npz", "write_run", "read_csv",
+           "jsonable"]
 
 
-def atomic_write(path, write, mode="w"):
-    """Call ``write(file)`` on a temporary file in the folder of ``path``, then move it into
-    place (os.replace), so readers never see a partial file."""
-    from .atomic import replacing
-    path = Path(path)
-    with replacing(path, suffix=".tmp") as tmp:
-        with open(tmp, mode) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-    return path
-
-
+# ------------------------------------------------------------------ run folders
 def jsonable(x):
     """JSON-safe copy: numpy scalars/arrays to Python, non-finite floats to strings."""
     if isinstance(x, dict):

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["stress_strain", "plot_history", "response_columns", "ENERGY_COLUMNS"]
+__all__ = ["stress_strain", "plot_history", "response_columns", "figure", "save_figure",
+           "ENERGY_COLUMNS"]
 
 ENERGY_COLUMNS = ("kinetic", "stored", "plastic", "fracture", "damping", "external")
 
@@ -41,7 +42,9 @@ def response_columns(history):
     return strain, stress * 1e-6, "strain [-]", "stress [MPa]", "stress"
 
 
-def _figure(w_in, h_in, dpi):
+def figure(w_in, h_in, dpi=120):
+    """A matplotlib Figure on the Agg canvas (no display, no pyplot state), laid out
+    with the constrained layout; ``w_in`` x ``h_in`` inches at ``dpi``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     fig = Figure(figsize=(w_in, h_in), dpi=dpi, layout="constrained")
@@ -49,11 +52,20 @@ def _figure(w_in, h_in, dpi):
     return fig
 
 
-def _save(fig, path, dpi):
-    from .atomic import replacing
+def save_figure(fig, path, dpi=None):
+    """Write ``fig`` to ``path`` atomically (format from the suffix, PNG by default; see
+    output.atomic_path) and close it (a pyplot figure leaves pyplot's registry); returns
+    the Path. The one way the package saves a figure."""
+    from .output import atomic_path
     path = Path(path)
-    with replacing(path, suffix=".tmp") as tmp:
-        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=dpi)
+    fmt = path.suffix.lstrip(".") or "png"
+    try:
+        with atomic_path(path, suffix=f".tmp.{fmt}") as tmp:
+            fig.savefig(tmp, format=fmt, **({} if dpi is None else {"dpi": dpi}))
+    finally:
+        if getattr(fig.canvas, "manager", None) is not None:  # made by pyplot
+            import matplotlib.pyplot as plt
+            plt.close(fig)
     return path
 
 
@@ -80,15 +92,15 @@ def _response(ax, history, title=None):
 
 def stress_strain(history: dict, path=None, title=None, dpi=120):
     """Stress [MPa] vs strain (or load [kN] vs deflection [mm]) with the peak marked."""
-    fig = _figure(6.0, 4.5, dpi)
+    fig = figure(6.0, 4.5, dpi)
     _response(fig.add_subplot(1, 1, 1), history, title)
-    return fig if path is None else _save(fig, path, dpi)
+    return fig if path is None else save_figure(fig, path, dpi)
 
 
 def plot_history(history: dict, path=None, title=None, dpi=110):
     """Three panels: the response curve; the energies [J] vs time [ms]; broken bonds and
     the energy balance error vs time."""
-    fig = _figure(13.0, 4.2, dpi)
+    fig = figure(13.0, 4.2, dpi)
     axes = fig.subplots(1, 3)
     try:
         _response(axes[0], history, "response")
@@ -123,4 +135,4 @@ def plot_history(history: dict, path=None, title=None, dpi=110):
         tw.tick_params(axis="y", colors="tab:orange")
     if title:
         fig.suptitle(title)
-    return fig if path is None else _save(fig, path, dpi)
+    return fig if path is None else save_figure(fig, path, dpi)

@@ -16,15 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-NV = 3  # nodes per cell
-NB = 3  # bonds per cell
-NC = 3  # corners per cell
-BOND_NODES = ((0, 1), (1, 2), (2, 0))
-CORNER_NODES = ((0, 1, 2), (1, 2, 0), (2, 0, 1))  # (I, J, K)
-CORNER_BONDS = ((0, 2), (1, 0), (2, 1))
-ALL_ALIVE = (1 << (NB + NC)) - 1
+from .cells import TRIANGLE as CELL
+
+NV, NB, NC = CELL.NV, CELL.NB, CELL.NC  # nodes, bonds, corners per cell
+BOND_NODES = CELL.bond_nodes
+CORNER_NODES = CELL.corner_nodes  # (I, J, K)
+CORNER_BONDS = CELL.corner_bonds
+ALL_ALIVE = CELL.all_alive
 #: set once a cell has started to soften (regularization "cell"); not part of ALL_ALIVE
-SOFTENING_BIT = 1 << (NB + NC)
+SOFTENING_BIT = CELL.softening_bit
 
 
 @dataclass(frozen=True)

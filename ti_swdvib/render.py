@@ -45,14 +45,13 @@ Fields (the per-cell value, computed in a Taichi kernel)
 
 import math
 import os
-import tempfile
-import weakref
 from pathlib import Path
 
 import numpy as np
 import taichi as ti
 
 from . import runtime
+from .atomic import atomic_path, publish, temp_path, write_image
 from .errors import InputError
 
 __all__ = ["Renderer", "MovieWriter", "FrameSchedule", "sim_render", "caption_for", "FIELDS",
@@ -175,25 +174,25 @@ def caption_for(scene=None, time=None, strain=None, stress=None, **extra) -> str
 # ---------------------------------------------------------------------- Taichi passes
 @ti.data_oriented
 class _Raster:
-    """The image buffers and kernels of one (simulation, frame size)."""
+    """The image buffers and kernels of one (pool slot, frame size)."""
 
-    def __init__(self, sim, width, height):
-        self.n_nodes, self.n_cells = sim.n_nodes, sim.n_cells
+    def __init__(self, slot, width, height):
+        self.n_nodes, self.n_cells = slot.model.n_nodes, slot.model.n_cells
         self.W, self.H = width, height
-        self.NB = sim.topo.NB
-        self.X = sim.model.X
-        self.u = sim.state.u
-        self.cell_nodes = sim.model.cell_nodes
-        self.alive = sim.state.alive
-        self.eps_p = sim.state.eps_p
+        self.NB = slot.cell.NB
+        self.X = slot.model.X
+        self.u = slot.state.u
+        self.cell_nodes = slot.model.cell_nodes
+        self.alive = slot.state.alive
+        self.eps_p = slot.state.eps_p
         fb = ti.FieldsBuilder()
         self.scr = ti.Vector.field(2, ti.f32)
         self.val = ti.field(ti.f32)
         self.ids = ti.field(ti.i32)
         self.img = ti.field(ti.u32)  # the RGB bytes of the image, packed in words
         self.lut = ti.Vector.field(3, ti.u8)
-        fb.dense(ti.i, self.n_nodes).place(self.scr)
-        fb.dense(ti.i, self.n_cells).place(self.val)
+        fb.dense(ti.i, slot.capacity_nodes).place(self.scr)
+        fb.dense(ti.i, slot.capacity_cells).place(self.val)
         fb.dense(ti.ij, (height, width)).place(self.ids)
         fb.dense(ti.i, height * width * 3 // 4).place(self.img)
         fb.dense(ti.i, 256).place(self.lut)
@@ -210,14 +209,14 @@ class _Raster:
     def project(self, mag: ti.f64, x0: ti.f64, y0: ti.f64, ox: ti.f64, oy: ti.f64,
                 s: ti.f64):
         """Screen coordinates (column, row) of the deformed nodes; rows grow downwards."""
-        for i in range(self.n_nodes):
+        for i in range(self.n_nodes[0]):
             p = self.X[i] + mag * self.u[i]
             self.scr[i] = ti.Vector([ti.cast(ox + s * (p[0] - x0), ti.f32),
                                      ti.cast(oy - s * (p[1] - y0), ti.f32)])
 
     @ti.kernel
     def values(self, kind: ti.template(), sigma: ti.template()):
-        for c in range(self.n_cells):
+        for c in range(self.n_cells[0]):
             v = 0.0
             al = self.alive[c]
             if ti.static(kind == 0):  # damage
@@ -263,7 +262,7 @@ class _Raster:
     @ti.kernel
     def raster(self, vx0: ti.i32, vx1: ti.i32, vy0: ti.i32, vy1: ti.i32):
         """One thread per cell: mark the pixels whose centres it covers (max cell id)."""
-        for c in range(self.n_cells):
+        for c in range(self.n_cells[0]):
             nid = self.cell_nodes[c]
             a, b, d = self.scr[nid[0]], self.scr[nid[1]], self.scr[nid[2]]
             area = (b[0] - a[0]) * (d[1] - a[1]) - (b[1] - a[1]) * (d[0] - a[0])
@@ -342,16 +341,10 @@ class _Raster:
                 self.img[3 * g + i] = w[i]
 
 
-_rasters: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
 def _raster_for(sim, width, height) -> _Raster:
-    """One raster (buffers + compiled kernels) per simulation and frame size."""
-    per_sim = _rasters.setdefault(sim, {})
-    r = per_sim.get((width, height))
-    if r is None:
-        r = per_sim[(width, height)] = _Raster(sim, width, height)
-    return r
+    """One raster (buffers + compiled kernels) per pool slot and frame size."""
+    return sim._lease.slot.extra(("raster", width, height),
+                                 lambda slot: _Raster(slot, width, height))
 
 
 # ---------------------------------------------------------------------- the renderer
@@ -507,7 +500,12 @@ class Renderer:
         """The per-cell values (m,) of ``field`` [SI] as the frame colours them."""
         field = self._check_field(field or self.field)
         self._compute(field)
-        return self._r.val.to_numpy().astype(np.float64)
+        return self._values().astype(np.float64)
+
+    def _values(self) -> np.ndarray:
+        """The raster's value buffer cut to this simulation's cells."""
+        from .state import FieldView
+        return FieldView(self._r.val, self.sim.n_cells).to_numpy()
 
     def _compute(self, field):
         r = self._r
@@ -524,7 +522,7 @@ class Renderer:
             return 0.0, 1.0
         lo, hi = self.vmin, self.vmax
         if lo is None or hi is None:
-            v = self._r.val.to_numpy()
+            v = self._values()
             if self.sim.effects.fracture:  # leave the cracked cells out
                 broken = (~self.sim.bond_states()["bond_alive"]).sum(axis=1)
                 v = v[(broken < self.crack_bonds) & np.isfinite(v)]
@@ -616,15 +614,6 @@ class Renderer:
 
 
 # ---------------------------------------------------------------------- PNG convenience
-def _atomic_image(path, img):
-    import imageio.v2 as imageio
-    from .atomic import replacing
-    path = Path(path)
-    with replacing(path, suffix=path.suffix or ".png") as tmp:
-        imageio.imwrite(tmp, img)
-    return path
-
-
 def sim_render(sim, path=None, field="damage", width=1280, height=720, caption=None, **kw):
     """One frame (H, W, 3) uint8 of ``sim``, also written to ``path`` (PNG, atomically)
     unless it is None.
@@ -635,7 +624,7 @@ def sim_render(sim, path=None, field="damage", width=1280, height=720, caption=N
     r = Renderer(sim, width, height, field=field, **kw)
     img = r.frame(caption=caption)
     if path is not None:
-        _atomic_image(path, img)
+        write_image(path, img)
     return img
 
 
@@ -671,10 +660,7 @@ class MovieWriter:
         self._writer = None
         self._gif_frames: list = []
         self._shape = None
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.stem}.",
-                                   suffix=".tmp.mp4")
-        os.close(fd)
-        self._tmp = tmp
+        self._tmp = temp_path(self.path, suffix=".tmp.mp4")
         self.closed = False
 
     def add(self, frame, repeat=1):
@@ -703,7 +689,7 @@ class MovieWriter:
             raise InputError("frame", f"size {frame.shape} differs from the first {self._shape}")
         self._writer.append_data(frame)
         if self.keep:
-            _atomic_image(self.keep / f"frame_{self.n_frames:06d}.png", frame)
+            write_image(self.keep / f"frame_{self.n_frames:06d}.png", frame)
         if self.gif:
             every = max(1, int(round(self.fps / self.gif_fps)))
             if self.n_frames % every == 0:
@@ -721,7 +707,6 @@ class MovieWriter:
                 return None
             self._writer.close()
             self._writer = None
-            from .atomic import publish
             publish(self._tmp, self.path)
             if self.gif and self._gif_frames:
                 self._write_gif()
@@ -731,8 +716,7 @@ class MovieWriter:
 
     def _write_gif(self):
         from PIL import Image
-        from .atomic import replacing
-        with replacing(self.path.with_suffix(".gif")) as tmp:
+        with atomic_path(self.path.with_suffix(".gif")) as tmp:
             ims = [Image.fromarray(f) for f in self._gif_frames]
             every = max(1, int(round(self.fps / self.gif_fps)))
             ims[0].save(tmp, save_all=True, append_images=ims[1:], loop=0,

@@ -43,9 +43,10 @@ class Simulation:
         self.epoch = runtime.ensure(arch, precision)
         import taichi as ti
 
-        from .integrator import Verlet, critical_dt
-        from .physics.forces import ForcePass
-        from .state import Model, State, Topology
+        from . import pool
+        from .cells import for_dim
+        from .integrator import critical_dt
+        from .state import Sized, counts
 
         if not isinstance(material, Material):
             raise InputError("material", "must be a ti_swdvib.Material")
@@ -56,7 +57,8 @@ class Simulation:
         self.real = ti.f32 if precision == "f32" else ti.f64
         self.points = np.ascontiguousarray(mesh.points, dtype=np.float64)
         self.cells = np.ascontiguousarray(mesh.cells, dtype=np.int64)
-        self.topo = Topology(self.points.shape[1])
+        #: the cell type (triangle): local numbering of bonds and corners
+        self.cell = self.topo = for_dim(self.points.shape[1])
         damping = float(damping)
         if damping < 0 or not math.isfinite(damping):
             raise InputError("damping", f"must be a finite number >= 0 1/s (got {damping})")
@@ -85,15 +87,21 @@ class Simulation:
             incidence = mesh.incidence()
         else:
             incidence = _incidence(self.cells, len(self.points))
-        self.model = Model(self.topo, self.points, self.cells, self.cal, incidence, self.real,
-                           self.effects)
         self.cell_softening = self.effects.fracture and self.cal.cell_softening
-        self.state = State(self.topo, len(self.points), len(self.cells), self.real,
-                           self.cell_softening)
-        self.forces = ForcePass(self.topo, self.model, self.state, self.effects, self.cal,
-                                self.real, assembly, dt)
-        self.integrator = Verlet(self.topo, self.model, self.state, self.forces,
-                                 self.effects.damping, self.real)
+        # fields and compiled passes from the process's pool (compiled once per effect set,
+        # precision and cell type; reused by later simulations whatever their mesh)
+        n, m = len(self.points), len(self.cells)
+        self._lease = pool.acquire(self.cell, n, m, self.effects, self.cell_softening,
+                                   precision, self.real, assembly)
+        slot = self._lease.slot
+        sizes = counts(self.cell, n, m)
+        slot.model.load(self.points, self.cells, self.cal, incidence, self.real, sizes)
+        slot.state.reset()
+        slot.forces.set_law(self.cal, dt)
+        #: the Model and State fields cut to this mesh (``sim.state.u.to_numpy()`` is (n, 2))
+        self.model = Sized(slot.model, sizes, self._lease)
+        self.state = Sized(slot.state, sizes, self._lease)
+        self.forces, self.integrator = slot.forces, slot.integrator
         # small meshes (or any mesh on one CPU thread) step in serial batches: one launch
         # per batch instead of two per step; never on a GPU
         threads = runtime.cpu_threads()  # None on a GPU: one GPU thread is slower than a core
@@ -440,7 +448,8 @@ class Simulation:
         principal stress; a field name (damage, plastic, stress, displacement): that field
         alone. ``kw``: Renderer options."""
         from .frames import SceneFrames, panel_fields
-        from .render import _atomic_image, sim_render
+        from .atomic import write_image
+        from .render import sim_render
         if field is not None:
             return sim_render(self, None if path is None else str(path), field=field,
                               width=width, height=height, magnify=magnify, caption=self._line(),
@@ -449,7 +458,7 @@ class Simulation:
                           fields=panel_fields(self), magnify=magnify, autorange="frame",
                           **kw).frame(caption=self._line())
         if path is not None:
-            _atomic_image(path, img)
+            write_image(path, img)
         return img
 
     def _repr_png_(self):

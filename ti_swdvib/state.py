@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 import taichi as ti
 
-from . import reference as ref
 
 #: most boundary groups (each with its own load path) a simulation may have
 MAX_GROUPS = 8
@@ -26,122 +25,207 @@ def finite(x):
     return np.minimum(x, NEVER) if isinstance(x, np.ndarray) else min(float(x), NEVER)
 
 
-class Topology:
-    """Local numbering of a cell type, shared by the kernels and the numpy reference."""
-
-    def __init__(self, dim: int = 2):
-        if dim != 2:
-            raise NotImplementedError("only triangle cells (2D) are implemented")
-        self.dim = dim
-        self.NV, self.NB, self.NC = ref.NV, ref.NB, ref.NC
-        self.bond_nodes = ref.BOND_NODES
-        self.corner_nodes = ref.CORNER_NODES
-        self.corner_bonds = ref.CORNER_BONDS
-        self.all_alive = ref.ALL_ALIVE
-        #: alive bit of a cell that has started to soften (regularization "cell")
-        self.softening_bit = ref.SOFTENING_BIT
+CELL_CONSTANTS = ("dim", "NV", "NB", "NC", "bond_nodes", "corner_nodes", "corner_bonds",
+                  "all_alive", "softening_bit")
 
 
-class Model:
-    """What does not change while a simulation runs (set once from numpy).
+class FieldSet:
+    """Taichi fields of one capacity in an SNode tree of their own, so they can be freed.
+
+    Each field is sized for a capacity (nodes, cells, ...) and the mesh in it uses the first
+    ``count`` entries: a later mesh reuses the fields, and the kernels compiled for them,
+    whatever its size up to the capacity (runtime counts bound the loops). ``sizes`` maps
+    each field to its size kind ("node", "cell", "corner", "entry", "offset", "one").
+    """
+
+    def __init__(self, capacity: dict):
+        self.capacity = dict(capacity)
+        self.sizes: dict = {}
+        self.fields: dict = {}
+        self._fb = ti.FieldsBuilder()
+        self._tree = None
+
+    def add(self, name, dtype, kind, width=None):
+        f = ti.Vector.field(width, dtype) if width else ti.field(dtype)
+        cap = self.capacity[kind]
+        if isinstance(cap, tuple):  # a table
+            self._fb.dense(ti.ij, cap).place(f)
+        else:
+            self._fb.dense(ti.i, max(int(cap), 1)).place(f)
+        self.fields[name] = f
+        self.sizes[name] = kind
+        setattr(self, name, f)
+        return f
+
+    def finalize(self):
+        self._tree = self._fb.finalize()
+        self._fb = None
+
+    def destroy(self):
+        """Free the fields' memory (kernels compiled for them must not run again)."""
+        if self._tree is not None:
+            self._tree.destroy()
+            self._tree = None
+
+
+class Model(FieldSet):
+    """What does not change while a simulation runs (loaded once from numpy).
 
     Fields of an effect that is not simulated are not allocated (eps_f without fracture,
     theta0 and lam without angles): the compiled passes cannot read them.
+    ``n_nodes[0]`` and ``n_cells[0]`` hold the size of the mesh loaded.
     """
 
-    def __init__(self, topo: Topology, points, cells, cal, incidence, real, effects):
-        n, m = len(points), len(cells)
-        d, NV, NB, NC = topo.dim, topo.NV, topo.NB, topo.NC
-        self.n_nodes, self.n_cells = n, m
-        self.X = ti.Vector.field(d, real, n)            # reference position [m]
-        self.mass = ti.field(real, n)                   # lumped mass [kg]
-        self.inv_mass = ti.field(real, n)               # 1/mass [1/kg]
-        self.cell_nodes = ti.Vector.field(NV, ti.i32, m)
-        self.l0 = ti.Vector.field(NB, real, m)          # bond reference length [m]
-        self.k = ti.Vector.field(NB, real, m)           # bond stiffness [N/m]
+    def __init__(self, cell, capacity: dict, real, effects):
+        super().__init__(capacity)
+        d, NV, NB, NC = cell.dim, cell.NV, cell.NB, cell.NC
+        self.add("n_nodes", ti.i32, "one")              # nodes of the mesh loaded
+        self.add("n_cells", ti.i32, "one")              # cells of the mesh loaded
+        self.add("X", real, "node", d)                  # reference position [m]
+        self.add("mass", real, "node")                  # lumped mass [kg]
+        self.add("inv_mass", real, "node")              # 1/mass [1/kg]
+        self.add("cell_nodes", ti.i32, "cell", NV)
+        self.add("l0", real, "cell", NB)                # bond reference length [m]
+        self.add("k", real, "cell", NB)                 # bond stiffness [N/m]
         if effects.fracture:
-            self.eps_f = ti.Vector.field(NB, real, m)   # bond failure strain [-]
+            self.add("eps_f", real, "cell", NB)         # bond failure strain [-]
         if effects.angles:
-            self.theta0 = ti.Vector.field(NC, real, m)  # corner reference angle [rad]
-            self.lam = ti.field(real, m)                # corner stiffness [J/rad^2]
-        offsets, entries = incidence
-        self.node_offsets = ti.field(ti.i32, n + 1)     # CSR of cell corners at each node
-        self.node_entries = ti.field(ti.i32, max(len(entries), 1))
+            self.add("theta0", real, "cell", NC)        # corner reference angle [rad]
+            self.add("lam", real, "cell")               # corner stiffness [J/rad^2]
+        self.add("node_offsets", ti.i32, "offset")      # CSR of cell corners at each node
+        self.add("node_entries", ti.i32, "entry")
         # boundary masks: per node and component FREE or PRESCRIBED; a prescribed component
         # follows u = base + direction * path_value[group]
-        self.bc_kind = ti.Vector.field(d, ti.i32, n)
-        self.bc_group = ti.Vector.field(d, ti.i32, n)    # group of each prescribed component
-        self.bc_base = ti.Vector.field(d, real, n)
-        self.bc_dir = ti.Vector.field(d, real, n)
+        self.add("bc_kind", ti.i32, "node", d)
+        self.add("bc_group", ti.i32, "node", d)         # group of each prescribed component
+        self.add("bc_base", real, "node", d)
+        self.add("bc_dir", real, "node", d)
+        self.finalize()
 
-        self.X.from_numpy(points.astype(_np(real)))
-        mass = cal.node_mass.astype(_np(real))
-        self.mass.from_numpy(mass)
-        self.inv_mass.from_numpy((1.0 / cal.node_mass).astype(_np(real)))
-        self.cell_nodes.from_numpy(cells.astype(np.int32))
-        self.l0.from_numpy(cal.l0.astype(_np(real)))
-        self.k.from_numpy(cal.k.astype(_np(real)))
-        if effects.fracture:
-            self.eps_f.from_numpy(finite(cal.eps_f).astype(_np(real)))
-        if effects.angles:
-            self.theta0.from_numpy(cal.theta0.astype(_np(real)))
-            self.lam.from_numpy(cal.lam.astype(_np(real)))
-        self.node_offsets.from_numpy(offsets.astype(np.int32))
-        if len(entries):
-            self.node_entries.from_numpy(entries.astype(np.int32))
-        self.bc_kind.fill(FREE)
-        self.bc_group.fill(0)
-        self.bc_base.fill(0)
-        self.bc_dir.fill(0)
+    def load(self, points, cells, cal, incidence, real, counts):
+        """Write a mesh and its calibration into the fields (padded to the capacity)."""
+        v = Sized(self, counts)
+        npr = _np(real)
+        self.n_nodes[0], self.n_cells[0] = len(points), len(cells)
+        v.X.from_numpy(points.astype(npr))
+        v.mass.from_numpy(cal.node_mass.astype(npr))
+        v.inv_mass.from_numpy((1.0 / cal.node_mass).astype(npr))
+        v.cell_nodes.from_numpy(cells.astype(np.int32))
+        v.l0.from_numpy(cal.l0.astype(npr))
+        v.k.from_numpy(cal.k.astype(npr))
+        if "eps_f" in self.fields:
+            v.eps_f.from_numpy(finite(cal.eps_f).astype(npr))
+        if "theta0" in self.fields:
+            v.theta0.from_numpy(cal.theta0.astype(npr))
+            v.lam.from_numpy(cal.lam.astype(npr))
+        offsets, entries = incidence
+        v.node_offsets.from_numpy(offsets.astype(np.int32))
+        v.node_entries.from_numpy(np.asarray(entries, np.int32))
+        for name in ("bc_kind", "bc_group", "bc_base", "bc_dir"):
+            self.fields[name].fill(0)  # FREE
 
 
-class State:
+class State(FieldSet):
     """What evolves: node kinematics and forces, bond plastic strains, alive masks,
     and the per-node / per-cell energy accumulators (f64, summed in numpy so totals are
     reproducible)."""
 
-    def __init__(self, topo: Topology, n: int, m: int, real, cell_softening: bool = False):
-        d, NV, NB = topo.dim, topo.NV, topo.NB
-        self.u = ti.Vector.field(d, real, n)            # displacement [m]
-        self.v = ti.Vector.field(d, real, n)            # velocity at the half step [m/s]
-        self.f = ti.Vector.field(d, real, n)            # internal force -dW/dx [N]
-        self.eps_p = ti.Vector.field(NB, real, m)       # bond plastic strain [-]
-        self.alive = ti.field(ti.i32, m)                # bits: bonds, then corners
-        self.cell_f = ti.Vector.field(d, real, m * NV)  # per cell-corner force [N]
-        self.released = ti.field(ti.f64, m)             # energy of failed corners [J]
-        self.w_ext = ti.field(ti.f64, n)                # work of prescribed nodes [J]
-        self.w_damp = ti.field(ti.f64, n)               # work of damping [J]
-        self.cell_energy = ti.Vector.field(3, ti.f64, m)  # stored, plastic, fracture [J]
-        self.bad = ti.field(ti.i32, ())                 # first non-finite node, or -1
+    #: fields a checkpoint holds, in order (plus kappa, kappa_f, w0 with cell softening)
+    CHECKPOINT_FIELDS = ("u", "v", "f", "eps_p", "alive", "cell_f", "released", "w_ext", "w_damp")
+
+    def __init__(self, cell, capacity: dict, real, cell_softening: bool = False):
+        super().__init__(capacity)
+        d, NB = cell.dim, cell.NB
+        self.add("u", real, "node", d)                  # displacement [m]
+        self.add("v", real, "node", d)                  # velocity at the half step [m/s]
+        self.add("f", real, "node", d)                  # internal force -dW/dx [N]
+        self.add("eps_p", real, "cell", NB)             # bond plastic strain [-]
+        self.add("alive", ti.i32, "cell")               # bits: bonds, then corners
+        self.add("cell_f", real, "corner", d)           # per cell-corner force [N]
+        self.add("released", ti.f64, "cell")            # energy of failed corners [J]
+        self.add("w_ext", ti.f64, "node")               # work of prescribed nodes [J]
+        self.add("w_damp", ti.f64, "node")              # work of damping [J]
+        self.add("cell_energy", ti.f64, "cell", 3)      # stored, plastic, fracture [J]
+        self.add("bad", ti.i32, "one")                  # first non-finite node, or -1
         self.checkpoint_fields = self.CHECKPOINT_FIELDS
         if cell_softening:
             # largest principal strain a softening cell has reached, and where it fails
-            self.kappa = ti.field(real, m)              # [-]
-            self.kappa_f = ti.field(real, m)            # [-]
+            self.add("kappa", real, "cell")             # [-]
+            self.add("kappa_f", real, "cell")           # [-]
             # undamaged elastic energy of a softening cell at the last step [J]: the
             # dissipation of a step is the mean of its two ends times the growth of D
-            self.w0 = ti.field(real, m)
+            self.add("w0", real, "cell")
             self.checkpoint_fields += ("kappa", "kappa_f", "w0")
-        self.reset(topo)
+        self.finalize()
+        self.all_alive = cell.all_alive
 
-    def reset(self, topo: Topology):
-        self.u.fill(0)
-        self.v.fill(0)
-        self.f.fill(0)
-        self.eps_p.fill(0)
-        self.alive.fill(topo.all_alive)
-        self.cell_f.fill(0)
-        self.released.fill(0)
-        self.w_ext.fill(0)
-        self.w_damp.fill(0)
-        self.cell_energy.fill(0)
-        if hasattr(self, "kappa"):
-            self.kappa.fill(0)
-            self.kappa_f.fill(0)
-            self.w0.fill(0)
+    def reset(self):
+        for name, f in self.fields.items():
+            f.fill(self.all_alive if name == "alive" else 0)
 
-    #: fields a checkpoint holds, in order (plus kappa, kappa_f with cell softening)
-    CHECKPOINT_FIELDS = ("u", "v", "f", "eps_p", "alive", "cell_f", "released", "w_ext", "w_damp")
+
+class FieldView:
+    """A field as the mesh in it sees it: the first ``count`` entries of a pooled field.
+    ``to_numpy`` / ``from_numpy`` / ``fill`` / indexing, like a Taichi field of that size."""
+
+    def __init__(self, field, count: int, owner=None):
+        self.field, self.count = field, int(count)
+        self._owner = owner  # keeps the fields' lease alive while the view is in use
+
+    @property
+    def shape(self):
+        return (self.count,)
+
+    def to_numpy(self):
+        a = self.field.to_numpy()
+        return a if len(a) == self.count else np.ascontiguousarray(a[:self.count])
+
+    def from_numpy(self, arr):
+        arr = np.asarray(arr)
+        if arr.shape[:1] != (self.count,):
+            raise ValueError(f"expected {self.count} rows, got an array of shape {arr.shape}")
+        cap = self.field.shape[0]
+        if cap != self.count:  # the tail past the mesh is never read
+            full = np.zeros((cap,) + arr.shape[1:], arr.dtype)
+            full[:self.count] = arr
+            arr = full
+        self.field.from_numpy(np.ascontiguousarray(arr))
+
+    def fill(self, value):
+        self.field.fill(value)
+
+    def __getitem__(self, i):
+        return self.field[self._index(i)]
+
+    def __setitem__(self, i, value):
+        self.field[self._index(i)] = value
+
+    def _index(self, i):
+        i = int(i)
+        if not -self.count <= i < self.count:
+            raise IndexError(f"index {i} out of range for {self.count} entries")
+        return i % self.count
+
+    def __len__(self):
+        return self.count
+
+
+class Sized:
+    """The fields of a FieldSet (Model or State) cut to one mesh's counts, as attributes
+    (``sim.state.u.to_numpy()`` is (n, dim)); checkpoints read and write through it."""
+
+    def __init__(self, fieldset: FieldSet, counts: dict, owner=None):
+        self._set, self._counts, self._owner = fieldset, dict(counts), owner
+
+    def __getattr__(self, name):
+        fs = self.__dict__.get("_set")
+        if fs is None or name not in fs.fields:
+            raise AttributeError(name)
+        return FieldView(fs.fields[name], self._counts[fs.sizes[name]], self._owner)
+
+    @property
+    def checkpoint_fields(self):
+        return self._set.checkpoint_fields
 
     def to_numpy(self) -> dict:
         return {name: getattr(self, name).to_numpy() for name in self.checkpoint_fields}
@@ -151,15 +235,24 @@ class State:
             getattr(self, name).from_numpy(arrays[name])
 
 
+def counts(cell, n: int, m: int) -> dict:
+    """The entries of each size kind a mesh of n nodes and m cells uses."""
+    return {"node": n, "cell": m, "corner": m * cell.NV, "entry": m * cell.NV,
+            "offset": n + 1, "one": 1}
+
+
 def _np(real):
     return np.float32 if real == ti.f32 else np.float64
 
 
-def bind_fields(obj, *sources):
-    """Make the fields and constants of ``sources`` attributes of a data-oriented pass, so
-    its kernels read them as ``self.name`` (Taichi cannot bind plain objects in kernels)."""
+def bind_fields(obj, cell, *sources):
+    """Make the cell type's constants and the fields of ``sources`` (FieldSets) attributes
+    of a data-oriented pass, so its kernels read them as ``self.name`` (Taichi cannot bind
+    plain objects in kernels)."""
+    for name in CELL_CONSTANTS:
+        setattr(obj, name, getattr(cell, name))
     for src in sources:
-        for name, value in vars(src).items():
+        for name, value in src.fields.items():
             if hasattr(obj, name) and getattr(obj, name) is not value:
                 raise AttributeError(f"field name clash: {name}")
             setattr(obj, name, value)

@@ -1,8 +1,8 @@
 """Parameter sweeps: a scene run over a grid (cartesian product) of its parameters.
 
     ti-swdvib sweep rock_tension --grid dip=0,15,30,45,60,75,90 --workers 2 --out outputs/dip
-    ti-swdvib sweep uniaxial_tension --grid eps_y=5e-4,1e-3 --grid eps_b=2e-3,3e-3 \\
-        --grid alpha=0,0.2 --set h=4e-3 --out outputs/fig2        # the Fig. 2 sensitivity study
+    ti-swdvib sweep uniaxial_tension --zip eps_y=1e-3,1.5e-3 eps_b=3e-3,3.5e-3 \\
+        --grid alpha=0,0.2 --out outputs/fig2b   # 4 cases; docs/sensitivity.md: the Fig. 2 study
     ti-swdvib sweep rock_tension --grid dip=0,45,90 --dry-run     # list the cases, run nothing
     ti-swdvib sweep ... --executor dask://HOST:PORT               # one Dask task per case
 
@@ -11,13 +11,18 @@ From Python::
     from ti_swdvib.sweep import sweep
     rows = sweep("rock_tension", {"dip": [0, 45, 90]}, {"h": 4e-3}, out="outputs/dip")
     rows[0]["peak_stress"], rows.ran, rows.skipped, rows.failed
+    sweep("uniaxial_tension", zipped={"eps_y": [1e-3, 1.5e-3], "eps_b": [3e-3, 3.5e-3]})
 
 Cases and validation
     ``--grid KEY=V1,V2,...`` (repeatable) gives each swept parameter its values, parsed as
     data like ``--set`` (int, float, true/false, none, text; never evaluated); ``--set``
-    fixes the others. The cases are the cartesian product, the first grid parameter varying
-    slowest. Every case is validated against the scene's PARAMS before anything runs: a bad
-    name or value is one InputError line (exit status 2 on the command line).
+    fixes the others. ``--zip KEY=V1,V2,... KEY2=W1,W2,...`` sweeps parameters together
+    (case i takes value i of each list; the lists must have the same length, else one line
+    naming the parameter and exit status 2); each ``--zip`` is one axis. The cases are the
+    cartesian product of the axes: the grid parameters in order, then the zip groups, the
+    first varying slowest. Every case is validated against the scene's PARAMS before
+    anything runs: a bad name or value is one InputError line (exit status 2 on the
+    command line).
 
 Outputs (all files written atomically: a temporary file, then os.replace)
     OUT/<case>/        one folder per case, named from its grid values (filesystem-safe; a
@@ -27,23 +32,24 @@ Outputs (all files written atomically: a temporary file, then os.replace)
                        break_steps.npz (the step at
                        which each cell first broke, -1: never; see ti_swdvib.probes),
                        movie.mp4 with ``--movie``, and sweep_case.json, written last: the
-                       case's parameters, status, error, wall time, threads, host and the
-                       crack-initiation probe's result per tip.
+                       case's parameters, status, error, wall time, threads, host, pid and
+                       the crack-initiation probe's result per tip.
     OUT/results.csv    one row per case, in case order (rewritten as cases finish; cases not
-                       run yet say ``pending``): case, the grid and --set parameters,
+                       run yet say ``pending``): case, the swept and --set parameters,
                        status (complete / failed), peak_stress [Pa], strain_at_peak [-],
                        init_angle_tip1.. [deg from +x, in (-90, 90], NaN: nothing broke
                        near that tip], energy_balance_error [-], cells, steps, wall_s [s],
                        stop_reason, error. Units in results_units.json.
-    OUT/peak_stress_vs_<first grid parameter>.png   peak stress vs the first grid parameter
-                       (one line per combination of the others; paper Fig. 8c)
-    OUT/init_angle_vs_<first grid parameter>.png    the initiation angle at each tip (with
+    OUT/peak_stress_vs_<first swept parameter>.png   peak stress vs the first swept
+                       parameter (one line per combination of the other axes; Fig. 8c)
+    OUT/init_angle_vs_<first swept parameter>.png   the initiation angle at each tip (with
                        the LEFM maximum-tangential-stress angle when the parameter is dip)
     OUT/stress_strain_all.png   every case's stress-strain curve (Fig. 8b)
     OUT/crack_paths.png         every case's final damage, side by side (Fig. 9): matplotlib
                        tripcolor of per-cell damage on the reference mesh, from mesh.vtu and
                        final_state.npz, with the tips and the measured initiation directions
-    OUT/sweep.json     the scene, grid, fixed parameters and case list of the last command
+    OUT/sweep.json     the scene, grid, zip groups, fixed parameters and case list of the
+                       last command
 
 Resuming
     A case is finished when its summary.json says status "complete" with the same
@@ -57,6 +63,9 @@ Executors
     survive fork) of ``workers`` processes (default: one per core, at most one per case);
     each worker's Taichi runtime is limited to cpu_count // workers threads (``threads``
     overrides) through TI_SWDVIB_THREADS, set in the worker before it builds anything.
+    The workers are long-lived: each starts Taichi once and runs case after case (its
+    runtime is kept, a case's fields are freed when it returns, so a worker holds one
+    case at a time); which worker runs a case does not change its bits.
     ``dask://HOST:PORT`` (or tcp://HOST:PORT, or a ``distributed.Client``): connects a
     Client to that scheduler and submits one task per case (:func:`run_case`, a module-level
     function). The workers must see OUT at the same path (one machine, or a shared file
@@ -67,6 +76,7 @@ Executors
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import io
 import itertools
@@ -83,9 +93,12 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .params import parse_sets, parse_value, split_assignment, validate
+from .plots import figure, save_figure
 
-__all__ = ["sweep", "plan", "run_case", "parse_grid", "expand_grid", "case_names",
-           "read_results", "plot_sweep", "add_parser", "cli_main", "SweepResults"]
+__all__ = ["sweep", "plan", "run_case", "parse_grid", "parse_zip", "expand_grid", "axes_of",
+           "case_names", "read_results", "plot_sweep", "add_parser", "cli_main",
+           "SweepResults"]
 
 #: per-case result columns after the parameters (the angle columns go after strain_at_peak)
 RESULT_COLUMNS = ("status", "peak_stress", "strain_at_peak", "energy_balance_error", "cells",
@@ -113,24 +126,48 @@ class SweepResults(list):
 
 
 # ------------------------------------------------------------------ the grid
-def _parse_value(text):
-    from .cli import parse_value
-    return parse_value(text)
+def _parse_lists(items, flag, twice) -> dict:
+    """["k=v1,v2,...", ...] -> {k: [parsed values]}, one-line errors naming ``flag``; a key
+    given twice is an error saying ``twice`` (formatted with the key)."""
+    out = {}
+    for item in items or ():
+        k, v = split_assignment(item, flag, "key=v1,v2,...")
+        parts = [p.strip() for p in v.split(",")]
+        if not v.strip() or any(p == "" for p in parts):
+            raise InputError(flag, f"{k}: empty value in {v!r}")
+        if k in out:
+            raise InputError(flag, twice.format(k=k))
+        out[k] = [parse_value(p) for p in parts]
+    return out
 
 
 def parse_grid(items) -> dict:
     """["dip=0,15,30", "h=2e-3,1e-3"] -> {"dip": [0, 15, 30], "h": [0.002, 0.001]}."""
-    grid = {}
-    for item in items or ():
-        from .cli import split_assignment
-        k, v = split_assignment(item, "--grid", "key=v1,v2,...")
-        if k in grid:
-            raise InputError("--grid", f"{k} given twice; give all its values in one --grid {k}=v1,v2,...")
-        parts = [p.strip() for p in v.split(",")]
-        if not v.strip() or any(p == "" for p in parts):
-            raise InputError("--grid", f"{k}: empty value in {v!r}")
-        grid[k] = [_parse_value(p) for p in parts]
-    return grid
+    return _parse_lists(items, "--grid",
+                        "{k} given twice; give all its values in one --grid {k}=v1,v2,...")
+
+
+def parse_zip(items) -> dict:
+    """["eps_y=1e-3,1.5e-3", "eps_b=3e-3,3.5e-3"] -> {"eps_y": [...], "eps_b": [...]}: one
+    group of parameters that vary together (the lists must have the same length)."""
+    return _check_zip(_parse_lists(items, "--zip", "{k} given twice in one --zip"))
+
+
+def _as_table(table, flag) -> dict:
+    """{name: [values]} from a dict of values or lists (a scalar is one value)."""
+    out = {}
+    for k, vals in dict(table).items():
+        if not isinstance(k, str) or not k.isidentifier():
+            raise InputError(flag, f"bad parameter name {k!r}")
+        if isinstance(vals, np.ndarray):
+            vals = vals.tolist()
+        elif isinstance(vals, (str, bytes)) or not hasattr(vals, "__iter__"):
+            vals = [vals]
+        vals = [v.item() if isinstance(v, np.generic) else v for v in vals]
+        if not vals:
+            raise InputError(flag, f"{k}: no values")
+        out[k] = list(vals)
+    return out
 
 
 def _as_grid(grid) -> dict:
@@ -138,25 +175,59 @@ def _as_grid(grid) -> dict:
         return {}
     if isinstance(grid, (list, tuple)):  # CLI-style strings
         return parse_grid(grid)
-    out = {}
-    for k, vals in dict(grid).items():
-        if not isinstance(k, str) or not k.isidentifier():
-            raise InputError("grid", f"bad parameter name {k!r}")
-        if isinstance(vals, np.ndarray):
-            vals = vals.tolist()
-        elif isinstance(vals, (str, bytes)) or not hasattr(vals, "__iter__"):
-            vals = [vals]
-        vals = [v.item() if isinstance(v, np.generic) else v for v in vals]
-        if not vals:
-            raise InputError("grid", f"{k}: no values")
-        out[k] = list(vals)
-    return out
+    return _as_table(grid, "grid")
 
 
-def expand_grid(grid: dict) -> list[dict]:
-    """The cartesian product of the grid, the first parameter varying slowest."""
-    keys = list(grid)
-    return [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+def _check_zip(group: dict) -> dict:
+    """A zip group's lists must have the same length: one line naming the parameter."""
+    if not group:
+        raise InputError("--zip", "no parameters; give KEY=V1,V2,... KEY2=W1,W2,...")
+    first, n = next(iter(group)), len(next(iter(group.values())))
+    for k, vals in group.items():
+        if len(vals) != n:
+            raise InputError(k, f"--zip lists must have the same length ({first} has {n} "
+                                f"values, {k} has {len(vals)})")
+    return group
+
+
+def _as_zip(zipped) -> list[dict]:
+    """The zip groups, each {name: [values]} of equal lengths: from a dict (one group), a
+    list of dicts (several), or CLI strings (a list of "k=v1,v2" for one group, or a list
+    of such lists, one per --zip)."""
+    if not zipped:
+        return []
+    if isinstance(zipped, dict):
+        zipped = [zipped]
+    groups = []
+    for g in zipped:
+        if isinstance(g, str):  # one group of CLI strings
+            return [parse_zip(zipped)]
+        groups.append(parse_zip(g) if isinstance(g, (list, tuple))
+                      else _check_zip(_as_table(g, "zip")))
+    return groups
+
+
+def axes_of(grid: dict, zipped=()) -> list[tuple]:
+    """The sweep's axes in case order, each (keys, [value tuples]): one per grid parameter,
+    then one per zip group (its parameters vary together)."""
+    axes = [((k,), [(v,) for v in vals]) for k, vals in grid.items()]
+    for g in zipped:
+        keys = tuple(g)
+        axes.append((keys, list(zip(*(g[k] for k in keys)))))
+    return axes
+
+
+def expand_grid(grid: dict, zipped=()) -> list[dict]:
+    """The cases: the cartesian product of the grid parameters and the zip groups (each
+    group's tuples taken together), the first grid parameter varying slowest."""
+    axes = axes_of(grid, zipped)
+    cases = []
+    for combo in itertools.product(*(vals for _, vals in axes)):
+        case = {}
+        for (keys, _), vals in zip(axes, combo):
+            case.update(zip(keys, vals))
+        cases.append(case)
+    return cases
 
 
 def _fmt_value(v) -> str:
@@ -197,39 +268,56 @@ def _json_roundtrip(x):
 
 
 # ------------------------------------------------------------------ planning
-def plan(scene, grid=None, params=None, out=None) -> dict:
+def plan(scene, grid=None, params=None, out=None, zipped=None) -> dict:
     """Validate the sweep and list its cases (nothing runs, nothing is written).
 
-    Returns {scene, name, out, grid, params, cases: [{name, grid, params (given),
-    full (validated), dir, done, state}]}; ``state`` is "done", "failed" (a previous
-    attempt failed: will rerun) or "to run". Raises InputError for a bad scene, grid,
-    parameter name or value."""
-    from .scene import scene_module, validate
+    grid: {name: [values]} (each its own axis); zipped: parameters that vary together,
+    {name: [values], name2: [values]} of equal lengths (one group) or a list of such
+    groups; the cases are the product of the grid axes and the groups (see expand_grid).
+    Returns {scene, name, out, grid, zip (the groups), swept (every swept name, in case
+    order), axes (the names of each axis), params, cases: [{name, grid (the case's swept
+    values), params (given), full (validated), dir, done, state}]}; ``state`` is "done",
+    "failed" (a previous attempt failed: will rerun) or "to run". Raises InputError for a
+    bad scene, grid, zip, parameter name or value."""
+    from .scene import scene_module
 
     grid = _as_grid(grid)
+    groups = _as_zip(zipped)
     params = dict(params or {})
     for k in params:
         if not isinstance(k, str) or not k.isidentifier():
             raise InputError("--set", f"bad parameter name {k!r}")
-    both = sorted(set(grid) & set(params))
+    swept = list(grid)
+    for g in groups:
+        twice = [k for k in g if k in swept]
+        if twice:
+            raise InputError("--zip", f"{', '.join(twice)} swept twice (in --grid or another --zip)")
+        swept += list(g)
+    both = [k for k in swept if k in params]
     if both:
-        raise InputError("--grid", f"{', '.join(both)} both swept (--grid) and fixed (--set)")
-    for k, vals in grid.items():
-        seen = []
+        raise InputError("--grid" if both[0] in grid else "--zip",
+                         f"{', '.join(both)} both swept (--grid/--zip) and fixed (--set)")
+    axes = axes_of(grid, groups)
+    for keys, vals in axes:
+        seen = set()
         for v in vals:
-            key = (type(v).__name__, repr(v))
+            key = tuple((type(x).__name__, repr(x)) for x in v)
             if key in seen:
-                raise InputError("--grid", f"{k}: value {v!r} given twice")
-            seen.append(key)
+                if len(keys) == 1:
+                    raise InputError("--grid", f"{keys[0]}: value {v[0]!r} given twice")
+                where = ", ".join(f"{k}={x!r}" for k, x in zip(keys, v))
+                raise InputError("--zip", f"({where}) given twice")
+            seen.add(key)
     mod = scene_module(scene)
     name = Path(str(scene)).stem
-    for k in grid:  # one line naming the parameter, before the per-case checks
+    lists = {**grid, **{k: vals for g in groups for k, vals in g.items()}}
+    for k in swept:  # one line naming the parameter, before the per-case checks
         if k not in mod.PARAMS:
-            validate(mod.PARAMS, {k: grid[k][0]})
-    combos = expand_grid(grid)
+            validate(mod.PARAMS, {k: lists[k][0]})
+    combos = expand_grid(grid, groups)
     names = case_names(combos)
     if out is None:
-        out = Path("outputs") / (f"sweep-{name}-" + ("-".join(grid) if grid else "default"))
+        out = Path("outputs") / (f"sweep-{name}-" + ("-".join(swept) if swept else "default"))
     out = Path(out).resolve()
     cases = []
     for cname, combo in zip(names, combos):
@@ -243,7 +331,8 @@ def plan(scene, grid=None, params=None, out=None) -> dict:
         state = _state(d, name, _json_roundtrip(full))
         cases.append({"name": cname, "grid": combo, "params": given, "full": full, "dir": d,
                       "done": state == "done", "state": state})
-    return {"scene": scene, "name": name, "out": out, "grid": grid, "params": params,
+    return {"scene": scene, "name": name, "out": out, "grid": grid, "zip": groups,
+            "swept": swept, "axes": [list(keys) for keys, _ in axes], "params": params,
             "cases": cases}
 
 
@@ -360,14 +449,14 @@ def run_case(task: dict) -> dict:
     error = tb = None
     try:
         from .probes import CrackTipProbe
-        from .scene import load_scene
+        from .runner import load_scene
         run = load_scene(task["scene"], arch=task.get("arch", "cpu"),
                          precision=task.get("precision", "f64"), quiet=True,
                          allow_long=bool(task.get("allow_long")), **task["params"])
         probe = CrackTipProbe.for_run(run, **(task.get("probe") or {}))
         probe.attach(run)
         if task.get("movie"):  # the runner's own movie recorder (closed by run.write)
-            from .scene import MovieRecorder
+            from .runner import MovieRecorder
             run.recorders.append(MovieRecorder(run, d))
             movie = "movie.mp4"
         run.run(progress=False)
@@ -441,15 +530,14 @@ def _cell(v) -> str:
 
 
 def write_results(out: Path, rows, grid_keys, param_keys):
-    from .output import atomic_write, write_json
+    from .output import write_json, write_text_atomic
     cols = _columns(rows, grid_keys, param_keys)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for r in rows:
         w.writerow([_cell(r.get(c, math.nan if c.startswith("init_angle") else "")) for c in cols])
-    text = buf.getvalue()
-    atomic_write(out / "results.csv", lambda f: f.write(text))
+    write_text_atomic(out / "results.csv", buf.getvalue())
     units = {c: RESULT_UNITS.get(c, "deg" if c.startswith("init_angle") else "(parameter)")
              for c in cols}
     write_json(out / "results_units.json", units)
@@ -473,19 +561,6 @@ def read_results(path) -> list[dict]:
 
 
 # ------------------------------------------------------------------ pictures
-def _figure(w_in, h_in, dpi=120):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=(w_in, h_in), dpi=dpi, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig, path, dpi=120):
-    from .output import atomic_write
-    return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi), mode="wb")
-
-
 def _xvalues(vals):
     """Numeric x positions for the first grid parameter's values (categorical if needed)."""
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) and v is not None for v in vals):
@@ -533,9 +608,9 @@ def mts_strength_ratio(beta_deg: float) -> float:
     return 1.0 / f if f > 1e-12 else math.inf
 
 
-def _peak_plot(out, rows, cases, grid, path):
+def _peak_plot(out, rows, cases, grid, path, skip=None):
     keys = list(grid)
-    fig = _figure(6.4, 4.4)
+    fig = figure(6.4, 4.4)
     ax = fig.add_subplot(1, 1, 1)
     first = keys[0] if keys else None
     vals = grid[first] if first else [None]
@@ -551,7 +626,7 @@ def _peak_plot(out, rows, cases, grid, path):
             i = next(i for i, u in enumerate(vals) if repr(u) == repr(v)) if first else 0
             x.append(xs[i])
             y.append(r.get("peak_stress", math.nan) * 1e-6 if r.get("status") == "complete" else math.nan)
-        lab = _label(items[0][0]["grid"], skip=(first,)) if len(groups) > 1 else "model"
+        lab = _label(items[0][0]["grid"], skip=skip or (first,)) if len(groups) > 1 else "model"
         ax.plot(x, y, "o-", lw=1.5, ms=5, label=lab)
     mts = False
     if first == "dip" and not labels and len(groups) == 1:
@@ -573,7 +648,7 @@ def _peak_plot(out, rows, cases, grid, path):
     if len(groups) > 1 or mts:
         ax.legend(fontsize=7, frameon=False)
     ax.set_title("peak stress")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _angle_plot(out, rows, cases, grid, path):
@@ -582,7 +657,7 @@ def _angle_plot(out, rows, cases, grid, path):
     first = keys[0]
     xs, labels = _xvalues(grid[first])
     n_tips = max((sum(1 for k in r if k.startswith("init_angle_tip")) for r in rows), default=0)
-    fig = _figure(6.4, 4.4)
+    fig = figure(6.4, 4.4)
     ax = fig.add_subplot(1, 1, 1)
     pos = {repr(v): xs[i] for i, v in enumerate(grid[first])}
     marks = "os^v"
@@ -604,13 +679,13 @@ def _angle_plot(out, rows, cases, grid, path):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, frameon=False)
     ax.set_title("crack initiation angle")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _stress_strain_plot(out, rows, cases, grid, path):
     from matplotlib import colormaps
     from .output import read_csv
-    fig = _figure(7.0, 4.6)
+    fig = figure(7.0, 4.6)
     ax = fig.add_subplot(1, 1, 1)
     cmap = colormaps["viridis"]
     n = max(len(cases) - 1, 1)
@@ -636,7 +711,7 @@ def _stress_strain_plot(out, rows, cases, grid, path):
     if drawn:
         ax.legend(fontsize=7, frameon=False, ncol=1 + drawn // 12)
     ax.set_title("stress-strain curves")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _crack_plot(out, rows, cases, grid, path, magnify=0.0):
@@ -661,7 +736,7 @@ def _crack_plot(out, rows, cases, grid, path, magnify=0.0):
             aspect = float(np.ptp(p[0][:, 1]) / max(np.ptp(p[0][:, 0]), 1e-300))
             break
     w_panel = 1.9
-    fig = _figure(w_panel * ncol + 0.9, nrow * (w_panel * min(aspect, 3.0) + 0.55))
+    fig = figure(w_panel * ncol + 0.9, nrow * (w_panel * min(aspect, 3.0) + 0.55))
     axes = fig.subplots(nrow, ncol, squeeze=False)
     im = None
     for i in range(nrow * ncol):
@@ -705,15 +780,28 @@ def _crack_plot(out, rows, cases, grid, path, magnify=0.0):
     if im is not None:
         fig.colorbar(im, ax=axes, shrink=0.6, label="damage (broken bond fraction)")
     fig.suptitle("final damage; cyan: tips and measured initiation directions", fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def plot_sweep(out, rows, cases, grid) -> dict:
+def plot_sweep(out, rows, cases, grid, axes=None) -> dict:
     """The sweep's pictures; returns {name: path or 'failed: ...'} (a picture that fails
-    is reported, never fatal)."""
+    is reported, never fatal). ``axes``: the names of each axis (plan()["axes"]; default
+    one per grid parameter); the x axis is the first name of the first axis, the lines
+    are the values of the other axes (a zip group by its first name)."""
     out = Path(out)
+    if axes:
+        heads = {}
+        for keys in axes:
+            vals = []
+            for c in cases:
+                v = c["grid"].get(keys[0])
+                if all(repr(v) != repr(u) for u in vals):
+                    vals.append(v)
+            heads[keys[0]] = vals
+        grid = heads
     first = next(iter(grid), None)
-    jobs = [(f"peak_stress_vs_{first or 'case'}.png", _peak_plot),
+    skip = tuple(axes[0]) if axes else None
+    jobs = [(f"peak_stress_vs_{first or 'case'}.png", functools.partial(_peak_plot, skip=skip)),
             ("stress_strain_all.png", _stress_strain_plot),
             ("crack_paths.png", _crack_plot)]
     if first and any(k.startswith("init_angle_tip") for r in rows for k in r):
@@ -805,9 +893,11 @@ def _run_dask(tasks, cases, address, on_done):
 # ------------------------------------------------------------------ the sweep
 def sweep(scene, grid=None, params=None, out=None, executor="local", workers=None,
           movie=False, progress=True, threads=None, arch="cpu", precision="f64",
-          probe=None, allow_long=False) -> SweepResults:
-    """Run ``scene`` over the cartesian product of ``grid`` ({name: [values]}) with the
-    fixed ``params``, each case into OUT/<case>/; write results.csv and the pictures.
+          probe=None, allow_long=False, zipped=None) -> SweepResults:
+    """Run ``scene`` over the cartesian product of ``grid`` ({name: [values]}) and the
+    ``zipped`` groups ({name: [values], name2: [values]} of equal lengths, or a list of
+    such groups: their values go together, e.g. eps_b = eps_y + 2e-3) with the fixed
+    ``params``, each case into OUT/<case>/; write results.csv and the pictures.
 
     executor  "local" (spawned process pool of ``workers``), "dask://HOST:PORT" or a
               distributed.Client; threads: Taichi threads per case (default: the cores
@@ -825,8 +915,8 @@ def sweep(scene, grid=None, params=None, out=None, executor="local", workers=Non
         raise InputError("--workers", f"must be >= 1 (got {workers})")
     if threads is not None and (isinstance(threads, bool) or int(threads) < 1):
         raise InputError("--threads", f"must be >= 1 (got {threads})")
-    p = plan(scene, grid, params, out)
-    out, cases, grid = p["out"], p["cases"], p["grid"]
+    p = plan(scene, grid, params, out, zipped=zipped)
+    out, cases, grid, swept = p["out"], p["cases"], p["grid"], p["swept"]
     todo = [i for i, c in enumerate(cases) if not c["done"]]
     if kind == "local":
         workers = int(workers) if workers else min(max(len(todo), 1), _cpu_count())
@@ -835,8 +925,8 @@ def sweep(scene, grid=None, params=None, out=None, executor="local", workers=Non
     out.mkdir(parents=True, exist_ok=True)
     param_keys = list(p["params"])
     write_json(out / "sweep.json", {
-        "scene": str(scene), "grid": grid, "params": p["params"], "executor": str(executor),
-        "workers": workers, "threads": threads, "movie": bool(movie),
+        "scene": str(scene), "grid": grid, "zip": p["zip"], "params": p["params"],
+        "executor": str(executor), "workers": workers, "threads": threads, "movie": bool(movie),
         "cases": [{"name": c["name"], "grid": c["grid"]} for c in cases]})
 
     def say(msg):
@@ -873,7 +963,7 @@ def sweep(scene, grid=None, params=None, out=None, executor="local", workers=Non
         say(f"[{finished[0]}/{len(todo)}] {cases[i]['name']}: {row['status']} {extra}, "
             f"{row.get('wall_s', math.nan):.1f} s")
         try:
-            write_results(out, table(), list(grid), param_keys)
+            write_results(out, table(), swept, param_keys)
         except Exception as exc:  # noqa: BLE001 - rewritten at the end anyway
             say(f"warning: results.csv: {_one_line(exc)}")
 
@@ -897,10 +987,10 @@ def sweep(scene, grid=None, params=None, out=None, executor="local", workers=Non
     for r in rows:
         for k in range(n_tips):
             r.setdefault(f"init_angle_tip{k + 1}", math.nan)
-    write_results(out, rows, list(grid), param_keys)
+    write_results(out, rows, swept, param_keys)
     if interrupted is not None:
         raise interrupted
-    pictures = plot_sweep(out, rows, cases, grid)
+    pictures = plot_sweep(out, rows, cases, grid, axes=p["axes"])
     res = SweepResults(rows)
     res.ran, res.skipped, res.out = len(todo), len(cases) - len(todo), out
     res.pictures = pictures
@@ -915,12 +1005,17 @@ def add_parser(subparsers):
     """Register ``sweep`` on an argparse subparsers object; returns its parser."""
     p = subparsers.add_parser(
         "sweep", help="run a scene over a grid of parameters (results.csv and pictures)",
-        description="Run SCENE for every combination of the --grid values (cartesian product), "
-                    "each case into OUT/<case>/, then write OUT/results.csv and the pictures. "
-                    "Finished cases are skipped when the same command runs again.")
+        description="Run SCENE for every combination of the --grid values and the --zip "
+                    "tuples (cartesian product), each case into OUT/<case>/, then write "
+                    "OUT/results.csv and the pictures. Finished cases are skipped when the "
+                    "same command runs again.")
     p.add_argument("scene", help="scene name (in scenes/) or path to a scene .py file")
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="a swept parameter and its values (repeatable: the cases are the product)")
+    p.add_argument("--zip", dest="zips", action="append", nargs="+", default=[],
+                   metavar="KEY=V1,V2,...",
+                   help="parameters swept together, value i of each in case i (lists of equal "
+                        "length; repeatable, each --zip one axis of the product with --grid)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="a fixed scene parameter (repeatable)")
     p.add_argument("--workers", type=int, default=None,
@@ -930,7 +1025,7 @@ def add_parser(subparsers):
     p.add_argument("--executor", default="local", metavar="local|dask://HOST:PORT",
                    help="where the cases run (default local)")
     p.add_argument("--movie", action="store_true", help="also write movie.mp4 for every case")
-    p.add_argument("--out", help="output folder (default outputs/sweep-<scene>-<grid keys>)")
+    p.add_argument("--out", help="output folder (default outputs/sweep-<scene>-<swept keys>)")
     p.add_argument("--dry-run", action="store_true", help="list the cases and run nothing")
     p.add_argument("--allow-long", action="store_true",
                    help="run cases even when their estimated cost is above 1e11 cell-steps or a day")
@@ -943,12 +1038,12 @@ def add_parser(subparsers):
 
 def cli_main(args) -> int:
     """The ``sweep`` command: 0 all complete, 1 some case failed, 2 bad input, 130 Ctrl-C."""
-    from .cli import parse_sets
     try:
         grid = parse_grid(args.grid)
+        zipped = [parse_zip(items) for items in getattr(args, "zips", None) or ()]
         params = parse_sets(args.sets)
         if args.dry_run:
-            p = plan(args.scene, grid, params, args.out)
+            p = plan(args.scene, grid, params, args.out, zipped=zipped)
             _executor_kind(args.executor)  # a bad executor is bad input even here
             width = max((len(c["name"]) for c in p["cases"]), default=4)
             print(f"{p['name']}: {len(p['cases'])} cases -> {p['out']}")
@@ -960,7 +1055,7 @@ def cli_main(args) -> int:
         res = sweep(args.scene, grid, params, out=args.out, executor=args.executor,
                     workers=args.workers, movie=args.movie, progress=not args.quiet,
                     threads=args.threads, arch=args.arch, precision=args.precision,
-                    allow_long=getattr(args, "allow_long", False))
+                    allow_long=getattr(args, "allow_long", False), zipped=zipped)
     except InputError as exc:
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)
         return 2

@@ -7,38 +7,61 @@ variant (``assembly="atomic"``) is kept only to measure against.
 """
 import taichi as ti
 
-from ..state import PRESCRIBED, bind_fields, finite
+from ..state import PRESCRIBED, FieldSet, bind_fields, finite
 from .angle import corner_delta, corner_forces, edge_rotation, wrap_angle
 from .bond import bond_dissipation, bond_update
 from .softening import closure, equivalent_strain, softening_factor, width_across
 
 
+#: the material constants the passes read at run time (ForcePass.law), so one compiled
+#: pass serves every material and time step of its effect set
+LAW = ("eps_y", "eps_b", "alpha", "eps_theta", "kappa0", "s0", "band", "c_tr", "c_1",
+       "delta", "dt")
+
+
 @ti.data_oriented
 class ForcePass:
-    def __init__(self, topo, model, state, effects, law, real, assembly="gather", dt=0.0):
+    """Bond and corner forces of every cell, compiled once for an effect set (angles,
+    plasticity, fracture, cell softening), a precision and a cell type; the mesh (Model,
+    State at a capacity) and the material constants (``set_law``) are data."""
+
+    def __init__(self, cell, model, state, effects, cell_softening, real, assembly="gather"):
         if assembly not in ("gather", "atomic"):
             raise ValueError("assembly must be 'gather' or 'atomic'")
-        self.topo, self.model, self.state = topo, model, state
-        bind_fields(self, topo, model, state)
+        self.model, self.state = model, state
+        bind_fields(self, cell, model, state)
         self.real = real
-        # compile-time switches and constants
+        # compile-time switches
         self.angles = bool(effects.angles)
         self.plasticity = bool(effects.plasticity)
         self.fracture = bool(effects.fracture)
         # with cell softening the bonds only harden and the cell softens as a whole; with
         # the paper's regularisation each bond softens to its own eps_f (Eq. 7)
-        self.cell_softening = self.fracture and law.cell_softening
+        self.cell_softening = self.fracture and bool(cell_softening)
         self.bond_softening = self.fracture and not self.cell_softening
         self.atomic = assembly == "atomic"
-        self.eps_y, self.eps_b, self.alpha = finite(law.eps_y), finite(law.eps_b), float(law.alpha)
-        self.eps_theta = finite(law.eps_theta)
+        self.params = FieldSet({"law": len(LAW)})
+        self.law = self.params.add("law", real, "law")
+        self.params.finalize()
+
+    def set_law(self, law, dt):
+        """The material constants of a calibration ``law`` and the time step dt [s]."""
+        values = dict(eps_y=finite(law.eps_y), eps_b=finite(law.eps_b), alpha=float(law.alpha),
+                      eps_theta=finite(law.eps_theta), dt=float(dt))
         if self.cell_softening:
-            self.kappa0, self.s0, self.band = float(law.kappa0), float(law.s0), float(law.band)
-            self.c_tr, self.c_1 = float(law.c_tr), float(law.c_1)
-            # the strain over which a cracked bond's compression stiffness comes back
-            self.delta = float(law.kappa0)
-            # the time step, to find a cell's previous configuration (u - dt v) at its onset
-            self.dt = float(dt)
+            values.update(kappa0=float(law.kappa0), s0=float(law.s0), band=float(law.band),
+                          c_tr=float(law.c_tr), c_1=float(law.c_1),
+                          # the strain over which a cracked bond's compression stiffness
+                          # comes back
+                          delta=float(law.kappa0))
+        for i, name in enumerate(LAW):
+            self.law[i] = values.get(name, 0.0)
+
+    @ti.func
+    def _c(self, name: ti.template()):
+        """The material constant ``name`` of LAW (dt: the time step, to find a cell's
+        previous configuration u - dt v at its onset)."""
+        return self.law[ti.static(LAW.index(name))]
 
     @ti.func
     def _bond_state(self, c):
@@ -69,13 +92,13 @@ class ForcePass:
         """
         X0, u0 = self.X[nid[0]], self.u[nid[0]]
         if ti.static(previous):
-            u0 = u0 - self.dt * self.v[nid[0]]
+            u0 = u0 - self._c("dt") * self.v[nid[0]]
         Xr = ti.Matrix.zero(self.real, self.NV, self.dim)
         ur = ti.Matrix.zero(self.real, self.NV, self.dim)
         for a in ti.static(range(1, self.NV)):
             Xr[a, :] = self.X[nid[a]] - X0
             if ti.static(previous):
-                ur[a, :] = (self.u[nid[a]] - self.dt * self.v[nid[a]]) - u0
+                ur[a, :] = (self.u[nid[a]] - self._c("dt") * self.v[nid[a]]) - u0
             else:
                 ur[a, :] = self.u[nid[a]] - u0
         x = Xr + ur
@@ -133,21 +156,21 @@ class ForcePass:
                 kap_old = self.kappa[c]
                 kap = kap_old
             if ti.static(update):
-                k_now, n = equivalent_strain(Xr, ur, self.c_tr, self.c_1)
-                if k_now > self.kappa0 and k_now > kap_old:
+                k_now, n = equivalent_strain(Xr, ur, self._c("c_tr"), self._c("c_1"))
+                if k_now > self._c("kappa0") and k_now > kap_old:
                     kap = k_now
                     grew = True
                     if not softening:
                         # onset: kappa_f such that a band this cell wide dissipates G_F
                         w = width_across(Xr, n, self.NV)
-                        kf = self.kappa0 - self.s0 + self.band / w
-                        self.kappa_f[c] = ti.max(kf, self.kappa0)
+                        kf = self._c("kappa0") - self._c("s0") + self._c("band") / w
+                        self.kappa_f[c] = ti.max(kf, self._c("kappa0"))
                         alive |= soft_bit
-                        kap_old = self.kappa0
+                        kap_old = self._c("kappa0")
             if (alive & soft_bit) != 0:
                 kf = self.kappa_f[c]
-                om = softening_factor(kap, kf, self.kappa0, self.s0)
-                om_old = softening_factor(kap_old, kf, self.kappa0, self.s0)
+                om = softening_factor(kap, kf, self._c("kappa0"), self._c("s0"))
+                om_old = softening_factor(kap_old, kf, self._c("kappa0"), self._c("s0"))
         return om, om_old, kap, grew, alive
 
     @ti.func
@@ -160,7 +183,7 @@ class ForcePass:
         for e in ti.static(range(self.NB)):
             if (alive >> e) & 1 == 1:
                 el = eps[e] - ep[e]
-                c_, C = closure(el, self.delta)
+                c_, C = closure(el, self._c("delta"))
                 w += k[e] * l0[e] * l0[e] * (0.5 * el * el - C)
         if ti.static(self.angles):
             lam = self.lam[c]
@@ -204,18 +227,18 @@ class ForcePass:
                     # a softening (or failed) cell's bonds stop hardening: elastic about
                     # eps_p, between their intact response and closure by om (failed: 0)
                     el = eps[e] - ep[e]
-                    c_, C = closure(el, self.delta)
+                    c_, C = closure(el, self._c("delta"))
                     o = om
                     if failed:
                         o = 0.0 * om
                     g = o * el + (1.0 - o) * c_
                 else:
-                    g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self.eps_y,
-                                              self.eps_b, self.alpha, self.plasticity,
+                    g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self._c("eps_y"),
+                                              self._c("eps_b"), self._c("alpha"), self.plasticity,
                                               False, update)
             else:
-                g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self.eps_y,
-                                          self.eps_b, self.alpha, self.plasticity,
+                g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self._c("eps_y"),
+                                          self._c("eps_b"), self._c("alpha"), self.plasticity,
                                           self.fracture, update)
             if ti.static(update and (self.plasticity or self.fracture)):
                 if ep_e != ep[e]:
@@ -243,7 +266,7 @@ class ForcePass:
                 if ti.static(self.fracture and update):
                     if on:
                         ok = ((alive >> ba) & 1 == 1) and ((alive >> bb) & 1 == 1) and \
-                            ti.abs(dth) <= self.eps_theta * th0[ci]
+                            ti.abs(dth) <= self._c("eps_theta") * th0[ci]
                         if not ok:
                             if ti.static(self.cell_softening):
                                 released += 0.5 * om * lam * dth * dth
@@ -301,7 +324,7 @@ class ForcePass:
 
     @ti.func
     def zero_node_forces(self):
-        for i in range(self.n_nodes):
+        for i in range(self.n_nodes[0]):
             self.f[i] = ti.Vector.zero(self.real, self.dim)
 
     @ti.func
@@ -325,18 +348,18 @@ class ForcePass:
         """Bond and corner forces of every cell at the current displacements."""
         if ti.static(self.atomic):
             self.zero_node_forces()
-        for c in range(self.n_cells):
+        for c in range(self.n_cells[0]):
             self.cell_store(c, update)
 
     @ti.kernel
     def gather(self, dt: float, work: ti.template()):
-        for i in range(self.n_nodes):
+        for i in range(self.n_nodes[0]):
             self.gather_node(i, dt, work)
 
     @ti.kernel
     def cell_energies(self):
         """Per cell: stored energy, plastic and fracture dissipation [J] (f64)."""
-        for c in range(self.n_cells):
+        for c in range(self.n_cells[0]):
             x, l, eps, dth, Xr, ur = self._kinematics(c, self.cell_nodes[c], False)
             l0, k = self.l0[c], self.k[c]
             ef, ep = self._bond_state(c)
@@ -355,7 +378,7 @@ class ForcePass:
                 kl2 = ti.cast(k[e] * l0[e] * l0[e], ti.f64)
                 el = ti.cast(eps[e] - ep[e], ti.f64)
                 if ti.static(self.cell_softening):
-                    c_, C = closure(el, ti.cast(self.delta, ti.f64))
+                    c_, C = closure(el, ti.cast(self._c("delta"), ti.f64))
                     if failed:
                         stored += kl2 * C
                     elif al:
@@ -363,8 +386,8 @@ class ForcePass:
                 elif al:
                     stored += 0.5 * kl2 * el * el
                 if ti.static(self.plasticity or self.fracture):
-                    p, fr = bond_dissipation(ep[e], al, ef[e], self.eps_y, self.eps_b,
-                                             self.alpha, self.bond_softening)
+                    p, fr = bond_dissipation(ep[e], al, ef[e], self._c("eps_y"), self._c("eps_b"),
+                                             self._c("alpha"), self.bond_softening)
                     plastic += kl2 * ti.cast(p, ti.f64)
                     frac += kl2 * ti.cast(fr, ti.f64)
             if ti.static(self.angles):

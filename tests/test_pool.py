@@ -1,0 +1,96 @@
+"""Compile once: simulations share the passes compiled for their effect set (ti_swdvib.pool),
+whatever their mesh and material, with the same bits as a simulation on fresh fields."""
+import gc
+
+import numpy as np
+import pytest
+
+from meshes import grid
+from ti_swdvib import Material, Ramp, pool
+from ti_swdvib.loading import edge_nodes
+from ti_swdvib.simulation import Simulation
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*crack-band")
+
+ROCK = Material(E=30e9, nu=0.2, rho=2700, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=30.0)
+SOFT = Material(E=10e9, nu=0.25, rho=2500, eps_y=8e-4, eps_b=2e-3, alpha=0.3, G_F=10.0)
+
+
+def _pulled(mesh, mat, steps=300, **kw):
+    """A plate pulled apart fast enough to crack: (u, alive, energies) after ``steps``."""
+    sim = Simulation(mesh, mat, **kw)
+    X = mesh.points
+    sim.fix(edge_nodes(X, "bottom"), "y")
+    sim.fix(edge_nodes(X, "left")[:1], "x")
+    sim.prescribe(edge_nodes(X, "top"), Ramp(4e-3 * X[:, 1].max(), 60 * sim.dt), components="y")
+    sim.step(steps)
+    return sim
+
+
+def _result(sim):
+    return sim.displacements, sim.state.alive.to_numpy(), sim.energies()
+
+
+def test_later_simulations_reuse_the_compiled_passes():
+    _pulled(grid(12, 12, 0.02, 0.02), ROCK, steps=10)
+    gc.collect()
+    made = pool.stats()["made"]
+    for nx, mat in ((20, SOFT), (7, ROCK), (30, ROCK), (16, SOFT)):
+        sim = _pulled(grid(nx, nx + 3, 0.03, 0.04, jitter=0.2), mat, steps=20)
+        assert sim.n_cells == 2 * nx * (nx + 3)
+        del sim
+    # one slot served every mesh and material of this effect set: nothing compiled again
+    assert pool.stats()["made"] == made
+
+
+def test_a_reused_slot_gives_the_bits_of_a_fresh_one():
+    """A small mesh in a slot a larger mesh (and another material) used before: stale
+    entries past the mesh and the other constants must not change a bit."""
+    small = grid(10, 14, 0.02, 0.028, jitter=0.25, seed=3)
+    effects = ("angles", "plasticity", "fracture", "damping")
+    pool.clear()
+    fresh = _result(_pulled(small, ROCK, effects=effects, damping=50.0))
+    big = _pulled(grid(40, 40, 0.05, 0.05, jitter=0.2), SOFT, effects=effects, damping=80.0)
+    del big
+    gc.collect()
+    made = pool.stats()["made"]
+    again = _result(_pulled(small, ROCK, effects=effects, damping=50.0))
+    assert pool.stats()["made"] == made  # the large slot was reused
+    assert np.array_equal(fresh[0], again[0])
+    assert np.array_equal(fresh[1], again[1])
+    assert (fresh[1] != fresh[1].max()).any()  # some cells cracked
+    assert fresh[2] == again[2]
+
+
+def test_two_live_simulations_do_not_share_fields():
+    a = _pulled(grid(10, 10, 0.02, 0.02), ROCK, steps=50, effects=("angles",))
+    ua = a.displacements.copy()
+    b = _pulled(grid(10, 10, 0.02, 0.02), SOFT, steps=200, effects=("angles",))
+    assert np.array_equal(a.displacements, ua)  # b stepped in fields of its own
+    assert not np.array_equal(b.displacements, ua)
+    assert a.state.u.field is not b.state.u.field
+
+
+def test_memory_stays_bounded_over_many_simulations():
+    """A process that builds many simulations (a sweep, a notebook) keeps a few slots:
+    slots a larger one replaces are freed."""
+    for nx in (8, 16, 50, 8, 16, 50, 8):
+        sim = Simulation(grid(nx, nx, 0.02, 0.02), ROCK, effects=("angles",))
+        sim.step(2)
+    del sim
+    gc.collect()
+    per_key = {}
+    for s in pool._slots:
+        per_key[s.key] = per_key.get(s.key, 0) + 1
+    assert max(per_key.values()) <= 2
+
+
+def test_views_cut_fields_to_the_mesh():
+    sim = Simulation(grid(5, 4, 0.01, 0.008), ROCK)
+    assert sim.state.u.to_numpy().shape == (30, 2)
+    assert sim.state.alive.to_numpy().shape == (40,)
+    assert sim.state.cell_f.to_numpy().shape == (120, 2)
+    assert sim.model.X.to_numpy().shape == (30, 2)
+    assert sim.state.u.field.shape[0] >= pool.MIN_CAPACITY  # the pooled field behind it
+    with pytest.raises(ValueError, match="expected 30 rows"):
+        sim.state.u.from_numpy(np.zeros((31, 2)))
