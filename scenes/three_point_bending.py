@@ -8,13 +8,9 @@ top nodes within ``load_width``/2 of mid-span are pushed down at a steady rate.
 G_F = 45 N/m, which needs cells below the crack-band limit (sqrt(area) < 0.58 mm, i.e. sides
 below ~0.9 mm) along the ligament: the ligament band is meshed with ``h_tip``.
 
-Mesh objectivity (measured, h = 5 mm): with G_F the peak load converges once ``h_tip``
-resolves the material's characteristic length l_ch = E G_F / f_t^2 ~ 0.7 mm (f_t the bond
-peak stress E (eps_y + alpha (eps_b - eps_y))): Case II peaks 195, 174, 137, 142, 128, 136 kN
-at h_tip 0.65, 0.45, 0.3, 0.2, 0.15, 0.1 mm, i.e. within +-5 % of ~135 kN from 0.3 mm down,
-while Case I (no G_F) keeps falling: 140, 130, 110 kN at 0.3, 0.2, 0.15 mm. Hence the
-default h_tip = 0.3 mm; coarser tips (0.45-0.65 mm) stay below the crack-band limit but
-overestimate the peak by 30-45 %.
+Mesh objectivity: the peak load converges once ``h_tip`` resolves the material's
+characteristic length l_ch = E G_F / f_t^2; the refinement sequences and their figures
+are in docs/accuracy_report.md (``ti-swdvib bench accuracy``).
 
 Columns: load [N] (reaction of the load nodes, positive), deflection [m] (their mean
 displacement, positive down); strain = deflection / span [-] and stress = nominal flexural

@@ -56,12 +56,12 @@ def test_run_picture_fills_the_frame_and_the_point_moves(run):
     # the current point (red) sits at the current (strain, stress) of the curve, and moves
     # along it: a movie's frames (running limits) of the history so far
     mf = run.frames(autorange="running")
-    rows = run._rows
+    rows = run.rows
     seen = []
     for k in (len(rows) // 3, len(rows)):
         img = mf.frame(rows=rows[:k])
         dot = red_pixels(img[y0:y0 + ch, x0:x0 + cw])
-        ax = mf._curve.ax
+        ax = mf.curve_axes
         px_, py_ = ax.transData.transform((rows[k - 1]["strain"], rows[k - 1]["stress"] * 1e-6))
         want = np.array([ch - py_, px_])                # (row, column) in the panel
         got = dot.mean(axis=0)

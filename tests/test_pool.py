@@ -80,8 +80,8 @@ def test_memory_stays_bounded_over_many_simulations():
     del sim
     gc.collect()
     per_key = {}
-    for s in pool._slots:
-        per_key[s.key] = per_key.get(s.key, 0) + 1
+    for key, *_ in pool.slots():
+        per_key[key] = per_key.get(key, 0) + 1
     assert max(per_key.values()) <= 2
 
 

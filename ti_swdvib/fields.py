@@ -51,7 +51,11 @@ def _make_stress_pass(slot):
             self.cell_nodes = slot.model.cell_nodes
             self.buffers = FieldSet({"cell": m})
             self.inv_at = self.buffers.add("inv_at", slot.forces.real, "cell")
-            self.sigma = self.buffers.add("sigma", slot.forces.real, "cell", 3)
+            self.dim, self.NV = slot.cell.dim, slot.cell.NV
+            #: stress components: (xx, yy, xy) in 2D, (xx, yy, zz, yz, xz, xy) in 3D
+            self.pairs = ((0, 0), (1, 1), (0, 1)) if self.dim == 2 else \
+                ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+            self.sigma = self.buffers.add("sigma", slot.forces.real, "cell", len(self.pairs))
             self.buffers.finalize()
             self.loaded_for = None  # the lease whose cell areas inv_at holds
 
@@ -65,23 +69,23 @@ def _make_stress_pass(slot):
                 nid = self.cell_nodes[c]
                 # positions relative to node 0 (f32 keeps the resolution of u)
                 X0, u0 = self.X[nid[0]], self.u[nid[0]]
-                x1 = (self.X[nid[1]] - X0) + (self.u[nid[1]] - u0)
-                x2 = (self.X[nid[2]] - X0) + (self.u[nid[2]] - u0)
-                xc = (x1 + x2) / 3.0
-                sxx = 0.0
-                syy = 0.0
-                sxy = 0.0
-                for a in ti.static(range(3)):
-                    r = -xc
-                    if ti.static(a == 1):
-                        r = x1 - xc
-                    if ti.static(a == 2):
-                        r = x2 - xc
-                    sxx -= r[0] * fs[a, 0]
-                    syy -= r[1] * fs[a, 1]
-                    sxy -= 0.5 * (r[0] * fs[a, 1] + r[1] * fs[a, 0])
-                s = self.inv_at[c]
-                self.sigma[c] = ti.Vector([sxx * s, syy * s, sxy * s])
+                xr = ti.Matrix.zero(self.fp.real, self.NV, self.dim)
+                for a in ti.static(range(1, self.NV)):
+                    xr[a, :] = (self.X[nid[a]] - X0) + (self.u[nid[a]] - u0)
+                xc = xr[0, :]
+                for a in ti.static(range(1, self.NV)):
+                    xc += xr[a, :]
+                xc /= ti.static(float(self.NV))
+                sg = ti.Vector.zero(self.fp.real, len(self.pairs))
+                for a in ti.static(range(self.NV)):
+                    r = xr[a, :] - xc
+                    for q in ti.static(range(len(self.pairs))):
+                        i, j = ti.static(self.pairs[q])
+                        if ti.static(i == j):
+                            sg[q] -= r[i] * fs[a, i]
+                        else:
+                            sg[q] -= 0.5 * (r[i] * fs[a, j] + r[j] * fs[a, i])
+                self.sigma[c] = sg * self.inv_at[c]
 
     return _StressPass(slot)
 

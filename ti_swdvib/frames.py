@@ -303,6 +303,12 @@ class SceneFrames:
             for f in fields]
         self._curve = None
 
+    @property
+    def curve_axes(self):
+        """The matplotlib axes of the stress-strain panel (None before the first frame or
+        without a curve): data coordinates -> pixels of the panel."""
+        return None if self._curve is None else self._curve.ax
+
     # -- layout --------------------------------------------------------------------------
     def _layout(self):
         W, H = self.width, self.height

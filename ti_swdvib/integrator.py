@@ -10,7 +10,6 @@ import math
 import numpy as np
 import taichi as ti
 
-from . import reference as ref
 from .state import FieldSet, bind_fields, FREE, MAX_GROUPS
 
 
@@ -73,9 +72,8 @@ class Verlet:
         """The end of one step and the start of the next in one launch: each node gathers
         its force (and the work of the step just taken), then kicks and drifts with it.
         Node by node this is the same arithmetic as gather then kick_drift: bitwise so with
-        exact math; under fast-math LLVM may contract the fused body differently (measured:
-        velocities 1 ulp apart after two steps, displacements 6.9e-12 relative after 2000
-        steps with fracture). 7-27 % faster than two launches."""
+        exact math; under fast-math LLVM may contract the fused body differently (round-off
+        apart, docs/measurements.md). Faster than two launches."""
         for i in range(self.n_nodes[0]):
             self.forces.gather_node(i, dt, True)
             self.kick_node(i, dt, c, s)
@@ -129,34 +127,57 @@ def synchronous_velocity(v_half, f, inv_mass, dt, c=0.0):
     return (v_half + 0.5 * dt * f * inv_mass[:, None]) / (1.0 + 0.5 * c * dt)
 
 
-def cell_stiffness_rows(points, cells, cal, angles=True):
-    """Gershgorin row sums sum_s |K_rs| per node DOF (n,2) of the reference stiffness.
+def _corner_gradients(a, b):
+    """d theta / d(x_J, x_K) (m, dim) each of corners with edges a = x_J - x_I and
+    b = x_K - x_I (m, dim): in 2D the perpendiculars over |a|^2, |b|^2; in 3D
+    (d (b x n) - s b, d (n x a) - s a) / (|a|^2 |b|^2) with n the unit normal of a x b."""
+    if a.shape[1] == 2:
+        gJ = np.stack([a[:, 1], -a[:, 0]], 1) / (a ** 2).sum(1)[:, None]
+        gK = np.stack([-b[:, 1], b[:, 0]], 1) / (b ** 2).sum(1)[:, None]
+        return gJ, gK
+    c = np.cross(a, b)
+    s = np.linalg.norm(c, axis=1)
+    n = c / np.where(s > 0, s, 1.0)[:, None]
+    d = (a * b).sum(1)
+    inv = 1.0 / ((a ** 2).sum(1) * (b ** 2).sum(1))
+    gJ = -(d[:, None] * np.cross(b, n) - s[:, None] * b) * inv[:, None]
+    gK = -(d[:, None] * np.cross(n, a) - s[:, None] * a) * inv[:, None]
+    return gJ, gK
+
+
+def cell_stiffness_rows(points, cells, cal, angles=True, cell=None):
+    """Gershgorin row sums sum_s |K_rs| per node DOF (n, dim) of the reference stiffness.
 
     Bonds contribute k n n^T blocks, corners lambda g g^T with g = d theta / d x (docs/physics.md).
+    ``cell``: the cell type (default: the one of the points' dimension).
     """
+    from .cells import for_dim
+    cell = cell or for_dim(points.shape[1])
+    dim, NV = cell.dim, cell.NV
     x = points[cells]
-    rows = np.zeros((len(cells), 3, 2))
-    for e, (i, j) in enumerate(ref.BOND_NODES):
+    rows = np.zeros((len(cells), NV, dim))
+    for e, (i, j) in enumerate(cell.bond_nodes):
         d = x[:, j] - x[:, i]
         n = d / np.linalg.norm(d, axis=1)[:, None]
-        s = np.abs(n).sum(1)  # |n_x| + |n_y|
+        s = np.abs(n).sum(1)  # |n_x| + |n_y| (+ |n_z|)
         r = 2.0 * cal.k[:, e][:, None] * np.abs(n) * s[:, None]
         rows[:, i] += r
         rows[:, j] += r
     if angles:
-        for c, (I, J, K) in enumerate(ref.CORNER_NODES):
+        lam = np.asarray(cal.lam)
+        for c, (I, J, K) in enumerate(cell.corner_nodes):
             a = x[:, J] - x[:, I]
             b = x[:, K] - x[:, I]
-            gJ = np.stack([a[:, 1], -a[:, 0]], 1) / (a ** 2).sum(1)[:, None]
-            gK = np.stack([-b[:, 1], b[:, 0]], 1) / (b ** 2).sum(1)[:, None]
+            gJ, gK = _corner_gradients(a, b)
             gI = -(gJ + gK)
-            g = np.stack([gI, gJ, gK], 1)  # (m,3,2) in corner order I, J, K
+            g = np.stack([gI, gJ, gK], 1)  # (m,3,dim) in corner order I, J, K
             tot = np.abs(g).sum((1, 2))
-            r = cal.lam[:, None, None] * np.abs(g) * tot[:, None, None]
+            lc = lam[:, c] if lam.ndim == 2 else lam  # per corner or per cell
+            r = lc[:, None, None] * np.abs(g) * tot[:, None, None]
             for slot, node in enumerate((I, J, K)):
                 rows[:, node] += r[:, slot]
-    out = np.zeros((len(points), 2))
-    np.add.at(out, cells.ravel(), rows.reshape(-1, 2))
+    out = np.zeros((len(points), dim))
+    np.add.at(out, cells.ravel(), rows.reshape(-1, dim))
     return out
 
 

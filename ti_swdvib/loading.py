@@ -225,11 +225,11 @@ class SteadyRate(Path):
 
 
 def select_nodes(points: np.ndarray, nodes) -> np.ndarray:
-    """Node indices from an index array, a boolean mask or a predicate f(x, y) -> bool array
-    on reference coordinates [m]."""
+    """Node indices from an index array, a boolean mask or a predicate f(x, y) (f(x, y, z)
+    in 3D) -> bool array on reference coordinates [m]."""
     n = len(points)
     if callable(nodes):
-        mask = np.asarray(nodes(points[:, 0], points[:, 1]), bool)
+        mask = np.asarray(nodes(*(points[:, d] for d in range(points.shape[1]))), bool)
         if mask.shape != (n,):
             raise InputError("nodes", "a predicate must return one bool per node")
         idx = np.nonzero(mask)[0]
@@ -249,10 +249,17 @@ def select_nodes(points: np.ndarray, nodes) -> np.ndarray:
 
 
 def edge_nodes(points: np.ndarray, side: str, tol: float | None = None) -> np.ndarray:
-    """Nodes on a side of the bounding box: 'bottom', 'top', 'left' or 'right'."""
+    """Nodes on a side of the bounding box: 'bottom' or 'top' (the last axis: y in 2D, z
+    in 3D), 'left' or 'right' (x), and in 3D 'front' or 'back' (y)."""
     lo, hi = points.min(0), points.max(0)
     if tol is None:
         tol = 1e-9 * float(np.linalg.norm(hi - lo))
-    axis, ref = {"bottom": (1, lo[1]), "top": (1, hi[1]),
-                 "left": (0, lo[0]), "right": (0, hi[0])}[side]
+    up = points.shape[1] - 1
+    sides = {"bottom": (up, lo[up]), "top": (up, hi[up]), "left": (0, lo[0]),
+             "right": (0, hi[0])}
+    if points.shape[1] == 3:
+        sides.update(front=(1, lo[1]), back=(1, hi[1]))
+    if side not in sides:
+        raise InputError("side", f"must be one of {', '.join(sides)} (got {side!r})")
+    axis, ref = sides[side]
     return np.nonzero(np.abs(points[:, axis] - ref) <= tol)[0]

@@ -138,6 +138,12 @@ def clear():
         _slots.remove(s)
 
 
+def slots() -> list:
+    """(key, capacity nodes, capacity cells, free) of each slot in this process; key is
+    (runtime epoch, cell type, precision, effects, cell softening, assembly)."""
+    return [(s.key, s.capacity_nodes, s.capacity_cells, s.free()) for s in _slots]
+
+
 def stats() -> dict:
     """Slots made, reused and destroyed in this process, and how many exist now."""
     return dict(_stats, slots=len(_slots))

@@ -141,6 +141,12 @@ class SceneRun:
 
     # -- history ------------------------------------------------------------------------
     @property
+    def rows(self) -> list:
+        """The history samples so far, one dict {column: value} each (a copy of the list;
+        what ``SceneFrames.frame(rows=...)`` draws the curve from)."""
+        return list(self._rows)
+
+    @property
     def history(self) -> dict:
         """The history columns (numpy arrays), one row per sample."""
         return {c: np.array([r.get(c, np.nan) for r in self._rows], dtype=float)

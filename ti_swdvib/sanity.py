@@ -356,12 +356,13 @@ class _BoundaryRecorder:
     def __init__(self):
         self.paths = []
 
-    def fix(self, nodes, components="xy"):
+    def fix(self, nodes, components=None):
         self.paths.append(None)
         return len(self.paths) - 1
 
-    def prescribe(self, nodes, path, direction=(0.0, 1.0), components="xy"):
-        self.paths.append((path, float(np.linalg.norm(np.asarray(direction, float)))))
+    def prescribe(self, nodes, path, direction=None, components=None):
+        norm = 1.0 if direction is None else float(np.linalg.norm(np.asarray(direction, float)))
+        self.paths.append((path, norm))
         return len(self.paths) - 1
 
     def __getattr__(self, name):

@@ -17,9 +17,8 @@ from .errors import InputError, InstabilityError
 from .loading import Hold, Path, select_nodes
 from .material import Material, calibrate
 
-#: meshes with at most this many cells step in serial batches (launch overhead dominates).
-#: Measured, f64 full, 2-core Xeon, parallel vs serial cell-steps/s: 3.8k cells 1.06e7 vs
-#: 2.16e7, 8.4k 1.56e7 vs 1.99e7, 14k 2.14e7 vs 2.26e7, 23k 2.55e7 vs 2.22e7
+#: meshes with at most this many cells step in serial batches (launch overhead dominates;
+#: the crossover is measured in docs/measurements.md)
 SERIAL_BELOW = 10000
 
 ENERGY_KEYS = ("kinetic", "stored", "plastic", "fracture", "damping", "external", "balance_error")
@@ -113,7 +112,7 @@ class Simulation:
         self.time = 0.0
         self.n_steps = 0
         self.groups: list[dict] = []
-        self._bc_kind = np.zeros((len(self.points), 2), np.int32)
+        self._bc_kind = np.zeros(self.points.shape, np.int32)
         self._initial_energy = None  # E_0 of the balance: fixed at the first step
         self._energy_scale = 0.0
         self.forces.cell_pass(True)
@@ -133,25 +132,41 @@ class Simulation:
         return self.topo.NB * len(self.cells)
 
     # -- boundary conditions -------------------------------------------------------------
-    def prescribe(self, nodes, path: Path, direction=(0.0, 1.0), components="xy") -> int:
+    def prescribe(self, nodes, path: Path, direction=None, components=None) -> int:
         """Prescribe ``components`` of ``nodes`` to follow u = u_now + direction * path(t).
 
-        nodes: index array, bool mask or predicate f(x, y) on reference coordinates [m].
-        Returns the group id (for ``reaction``). A velocity boundary is ``Velocity(v)``.
+        nodes: index array, bool mask or predicate f(x, y) (f(x, y, z) in 3D) on reference
+        coordinates [m]. direction: a vector of the mesh's dimension (default: the unit
+        vector of the last axis, y in 2D, z in 3D); components: "x", "y", "z" or indices
+        (default: all). Returns the group id (for ``reaction``). A velocity boundary is
+        ``Velocity(v)``.
         """
         runtime.check(self.epoch)
         if not isinstance(path, Path):
             raise InputError("path", "must be a ti_swdvib.loading Path (Hold, Ramp, Velocity, ...)")
         idx = select_nodes(self.points, nodes)
-        comps = [{"x": 0, "y": 1}[c] for c in components] if isinstance(components, str) \
-            else [int(c) for c in components]
-        if not comps or any(c not in (0, 1) for c in comps):
-            raise InputError("components", "must name x and/or y")
+        dim = self.cell.dim
+        axes = "xyz"[:dim]
+        if components is None:
+            components = axes
+        if isinstance(components, str):
+            if not components or any(c not in axes for c in components):
+                raise InputError("components", f"must name some of {', '.join(axes)} "
+                                 f"(got {components!r})")
+            comps = [axes.index(c) for c in components]
+        else:
+            comps = [int(c) for c in components]
+        if not comps or any(c not in range(dim) for c in comps):
+            raise InputError("components", f"must name some of {', '.join(axes)}")
+        if direction is None:
+            direction = np.eye(dim)[-1]
         from .state import MAX_GROUPS, PRESCRIBED
         if len(self.groups) >= MAX_GROUPS:
             raise InputError("boundary", f"at most {MAX_GROUPS} prescribed groups")
         gid = len(self.groups)
         direction = np.asarray(direction, float)
+        if direction.shape != (dim,) or not np.all(np.isfinite(direction)):
+            raise InputError("direction", f"must be a finite vector of {dim} components")
         M = self.model
         kind = M.bc_kind.to_numpy()
         group = M.bc_group.to_numpy()
@@ -172,12 +187,12 @@ class Simulation:
                             "direction": direction})
         return gid
 
-    def fix(self, nodes, components="xy") -> int:
-        """Hold ``components`` of ``nodes`` where they are now."""
-        return self.prescribe(nodes, Hold(), (1.0, 1.0), components)
+    def fix(self, nodes, components=None) -> int:
+        """Hold ``components`` of ``nodes`` where they are now (default: all)."""
+        return self.prescribe(nodes, Hold(), np.ones(self.cell.dim), components)
 
     def free_components(self) -> np.ndarray:
-        """(n,2) bool: True where a node's x / y component is free (neither fixed nor
+        """(n, dim) bool: True where a node's component is free (neither fixed nor
         prescribed by any group)."""
         return self._bc_kind == 0
 
@@ -343,12 +358,12 @@ class Simulation:
         return f
 
     def reaction(self, group: int) -> np.ndarray:
-        """Total reaction force (2,) [N] the boundary applies to group ``group``'s
+        """Total reaction force (dim,) [N] the boundary applies to group ``group``'s
         prescribed components (zero in the others)."""
         runtime.check(self.epoch)
         g = self.groups[group]
         f = self.state.f.to_numpy().astype(np.float64)[g["nodes"]]
-        r = np.zeros(2)
+        r = np.zeros(self.cell.dim)
         for c in g["components"]:
             r[c] = -f[:, c].sum()
         return r

@@ -71,3 +71,44 @@ def corner_forces(a, b, torque, inv_a2, inv_b2):
     fJ = (-torque * inv_a2) * ti.Vector([a[1], -a[0]])
     fK = (-torque * inv_b2) * ti.Vector([-b[1], b[0]])
     return fJ, fK
+
+
+@ti.func
+def corner_angle_3d(a, b):
+    """Angle [rad] in [0, pi] between edges a and b of a tetrahedron's corner,
+    atan2(|a x b|, a . b) (accurate at every angle, unlike acos), and the unit normal
+    (a x b)/|a x b| (zero for collinear edges) that its gradient needs."""
+    c = a.cross(b)
+    s = c.norm()
+    n = c * 0.0
+    if s > 0.0:
+        n = c / s
+    return ti.atan2(s, a.dot(b)), n
+
+
+@ti.func
+def corner_forces_3d(a, b, n, torque):
+    """Forces on the far ends J (of a) and K (of b) of a 3D corner carrying lambda dtheta:
+    with theta = atan2(s, d), s = |a x b|, d = a . b and n the unit normal,
+    d theta/d a = (d (b x n) - s b) / (|a|^2 |b|^2) and
+    d theta/d b = (d (n x a) - s a) / (|a|^2 |b|^2); the corner node I takes minus their
+    sum. Collinear edges (n = 0) carry no torque: the angle has a kink there."""
+    d = a.dot(b)
+    s = a.cross(b).dot(n)
+    inv = 1.0 / (a.norm_sqr() * b.norm_sqr())
+    fJ = (-torque * inv) * (d * b.cross(n) - s * b)
+    fK = (-torque * inv) * (d * n.cross(a) - s * a)
+    return fJ, fK
+
+
+@ti.func
+def corner_delta_3d(a, b, a0, b0):
+    """theta - theta0 [rad] of a tetrahedron's corner (current edges a, b; reference a0,
+    b0), with theta = atan2(|a x b|, a . b) in [0, pi]: atan2 of s d0 - d s0 over
+    d d0 + s s0 (s = |a x b|, d = a . b), one atan2 and no stored theta0, like
+    corner_delta in 2D."""
+    s = a.cross(b).norm()
+    d = a.dot(b)
+    s0 = a0.cross(b0).norm()
+    d0 = a0.dot(b0)
+    return small_atan2(s * d0 - d * s0, d * d0 + s * s0)

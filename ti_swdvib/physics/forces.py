@@ -8,9 +8,11 @@ variant (``assembly="atomic"``) is kept only to measure against.
 import taichi as ti
 
 from ..state import PRESCRIBED, FieldSet, bind_fields, finite
-from .angle import corner_delta, corner_forces, edge_rotation, wrap_angle
+from .angle import (corner_angle_3d, corner_delta, corner_delta_3d, corner_forces,
+                    corner_forces_3d, edge_rotation, wrap_angle)
 from .bond import bond_dissipation, bond_update
-from .softening import closure, equivalent_strain, softening_factor, width_across
+from .softening import (closure, equivalent_strain, equivalent_strain_3d, softening_factor,
+                        width_across)
 
 
 #: the material constants the passes read at run time (ForcePass.law), so one compiled
@@ -129,7 +131,9 @@ class ForcePass:
                     I, J, K = ti.static(self.corner_nodes[ci])
                     a, b = x[J, :] - x[I, :], x[K, :] - x[I, :]
                     a0, b0 = Xr[J, :] - Xr[I, :], Xr[K, :] - Xr[I, :]
-                    if ti.static(self.dim == 2 and ci == 2):
+                    if ti.static(self.dim == 3):
+                        dth[ci] = corner_delta_3d(a, b, a0, b0)
+                    elif ti.static(ci == 2):
                         # a triangle that keeps its orientation keeps its angle sum (pi)
                         if x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0] > 0.0:
                             dth[ci] = -(dth[0] + dth[1])
@@ -156,7 +160,7 @@ class ForcePass:
                 kap_old = self.kappa[c]
                 kap = kap_old
             if ti.static(update):
-                k_now, n = equivalent_strain(Xr, ur, self._c("c_tr"), self._c("c_1"))
+                k_now, n = self._equivalent_strain(Xr, ur)
                 if k_now > self._c("kappa0") and k_now > kap_old:
                     kap = k_now
                     grew = True
@@ -172,6 +176,17 @@ class ForcePass:
                 om = softening_factor(kap, kf, self._c("kappa0"), self._c("s0"))
                 om_old = softening_factor(kap_old, kf, self._c("kappa0"), self._c("s0"))
         return om, om_old, kap, grew, alive
+
+    @ti.func
+    def _equivalent_strain(self, Xr, ur):
+        """The cell's equivalent strain of the softening onset [-] and principal direction
+        (physics/softening.py), for the cell type's dimension."""
+        k, n = 0.0 * Xr[0, 0], ti.Vector.zero(self.real, self.dim)
+        if ti.static(self.dim == 2):
+            k, n = equivalent_strain(Xr, ur, self._c("c_tr"), self._c("c_1"))
+        else:
+            k, n = equivalent_strain_3d(Xr, ur, self._c("c_tr"), self._c("c_1"))
+        return k, n
 
     @ti.func
     def _softened_energy(self, c, eps, dth, ep, alive):
@@ -279,7 +294,13 @@ class ForcePass:
                     torque *= om
                 if not on:
                     torque = 0.0
-                fJ, fK = corner_forces(a, b, torque, inv_l[ba] * inv_l[ba], inv_l[bb] * inv_l[bb])
+                fJ, fK = a * 0.0, b * 0.0
+                if ti.static(self.dim == 2):
+                    fJ, fK = corner_forces(a, b, torque, inv_l[ba] * inv_l[ba],
+                                           inv_l[bb] * inv_l[bb])
+                else:
+                    th, nrm = corner_angle_3d(a, b)
+                    fJ, fK = corner_forces_3d(a, b, nrm, torque)
                 fs[J, :] += fJ
                 fs[K, :] += fK
                 fs[I, :] -= fJ + fK

@@ -102,3 +102,22 @@ def closure(el, delta):
             c = -(x - 0.5 * delta)
             C = 0.5 * x * x - 0.5 * delta * x + delta * delta / 6.0
     return c, C
+
+
+@ti.func
+def equivalent_strain_3d(Xr, ur, c_tr, c_1):
+    """equivalent_strain of a tetrahedron [-] and its principal direction (unit 3-vector):
+    c_tr tr(E) + c_1 E1 of the Green strain E from H = [du1 du2 du3] [X1 X2 X3]^-1 (rows 1-3
+    of the NV x 3 matrices Xr, ur: positions and displacements relative to node 0)."""
+    Dm = ti.Matrix.cols([Xr[1, :], Xr[2, :], Xr[3, :]])
+    Du = ti.Matrix.cols([ur[1, :], ur[2, :], ur[3, :]])
+    H = Du @ Dm.inverse()
+    E = 0.5 * (H + H.transpose() + H.transpose() @ H)
+    w, v = ti.sym_eig(E)
+    E1 = w[0]
+    n = ti.Vector([v[0, 0], v[1, 0], v[2, 0]])
+    for i in ti.static(range(1, 3)):
+        if w[i] > E1:
+            E1 = w[i]
+            n = ti.Vector([v[0, i], v[1, i], v[2, i]])
+    return c_tr * (w[0] + w[1] + w[2]) + c_1 * E1, n
