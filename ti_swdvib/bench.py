@@ -2,8 +2,10 @@
 
 The loop alone is timed (compile time reported apart) in cell-steps per second, for effect
 sets x precision x mesh size, against the numpy reference stepping the same mesh in the
-same process, and against the machine's streaming bandwidth measured by a Taichi triad.
-Writes speed.csv and speed.png; benchmarks are commands, not timed tests.
+same process, and against the machine's streaming bandwidth measured by a Taichi triad;
+with ``peer="lammps"`` also against LAMMPS stepping the equivalent elastic lattice
+(ti_swdvib/peer.py). Writes speed.csv and speed.png; benchmarks are commands, not timed
+tests.
 """
 
 import csv
@@ -20,6 +22,10 @@ EFFECT_SETS = {
     "+plasticity": ("angles", "plasticity"),
     "full": ("angles", "plasticity", "fracture"),
 }
+
+
+#: timed windows per engine in the peer comparison (the best counts)
+PEER_REPEAT = 3
 
 
 def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5) -> int:
@@ -101,8 +107,9 @@ def _loaded(sim):
     return sim
 
 
-def time_steps(sim, min_time: float = 1.0, first: int = 10):
-    """(compile+first steps [s], cell-steps/s) of the stepping loop of ``sim``."""
+def time_steps(sim, min_time: float = 1.0, first: int = 10, repeat: int = 1):
+    """(compile+first steps [s], cell-steps/s) of the stepping loop of ``sim``: the best of
+    ``repeat`` windows of the first step count that takes ``min_time`` s or more."""
     import taichi as ti
 
     t = time.perf_counter()
@@ -116,6 +123,11 @@ def time_steps(sim, min_time: float = 1.0, first: int = 10):
         ti.sync()
         dt = time.perf_counter() - t
         if dt >= min_time:
+            for _ in range(repeat - 1):
+                t = time.perf_counter()
+                sim.step(n, check_every=0)
+                ti.sync()
+                dt = min(dt, time.perf_counter() - t)
             return compile_s, sim.n_cells * n / dt
         n = int(n * max(2.0, 1.2 * min_time / max(dt, 1e-6)))
 
@@ -141,55 +153,157 @@ def time_reference(mesh, material, effects, min_time: float = 1.0) -> float:
     return len(mesh.cells) * steps / total
 
 
+#: mesh sizes [cells] the speed bench takes: below, a run is all launch overhead; above,
+#: its meshing alone takes minutes
+MIN_CELLS, MAX_CELLS = 100, 20_000_000
+
+
 def speed(out: str, quick: bool = False, arch: str = "cpu", sizes=None, precisions=("f64", "f32"),
-          progress: bool = True) -> list[dict]:
-    """Run the speed benchmark; writes speed.csv, speed.json and speed.png into ``out``."""
-    import warnings
+          progress: bool = True, peer: str | None = None) -> list[dict]:
+    """Run the speed benchmark; writes speed.csv, speed.json and speed.png into ``out``.
 
+    ``peer="lammps"``: also the equivalent elastic lattice of the size nearest 100k cells
+    (10k with ``quick``) stepped by LAMMPS on 1 and 2 MPI ranks, next to ti_swdvib on the
+    same lattice, after a check that both compute the same forces (ti_swdvib/peer.py);
+    without an ``lmp`` on PATH a one-line note and no peer rows."""
     from . import runtime
-    from .simulation import Simulation
 
-    os.makedirs(out, exist_ok=True)
+    from .errors import InputError
+
+    if peer not in (None, "lammps"):
+        raise InputError("peer", f"must be lammps or none (got {peer!r})")
     sizes = sizes or ((10_000,) if quick else (10_000, 100_000, 1_000_000))
+    for s in sizes:
+        if not (isinstance(s, (int, np.integer)) and MIN_CELLS <= s <= MAX_CELLS):
+            raise InputError("cells", f"must be whole numbers in [{MIN_CELLS}, {MAX_CELLS:.0e}] "
+                             f"(got {s})")
+    os.makedirs(out, exist_ok=True)
     min_time = 0.3 if quick else 1.5
     rows = []
     meshes = {s: _specimen(s) for s in sizes}
     mat = _material()
     bw = {}
+    peer_meta = {}
     for prec in precisions:
         runtime.ensure(arch, prec)
         bw[prec] = triad_bandwidth(4_000_000 if quick else 20_000_000)
         for size, mesh in meshes.items():
-            ref_rate = {}
             for name, eff in EFFECT_SETS.items():
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    sim = _loaded(Simulation(mesh, mat, effects=eff, precision=prec, arch=arch))
-                compile_s, rate = time_steps(sim, min_time)
+                row = _our_row(mesh, mat, name, prec, arch, min_time, bw[prec])
                 if prec == "f64" and (size <= 100_000 or not quick):
-                    ref_rate[name] = time_reference(mesh, mat, eff, min_time)
-                nbytes = bytes_per_cell_step(eff, 4 if prec == "f32" else 8)
-                bound = bw[prec] / nbytes
-                row = dict(arch=arch, precision=prec, cells=sim.n_cells, effects=name,
-                           compile_s=round(compile_s, 3), cell_steps_per_s=rate,
-                           numpy_cell_steps_per_s=ref_rate.get(name, float("nan")),
-                           speedup_vs_numpy=rate / ref_rate[name] if name in ref_rate else float("nan"),
-                           bytes_per_cell_step=nbytes, bandwidth_GBps=bw[prec] / 1e9,
-                           fraction_of_bandwidth_bound=rate / bound)
+                    ref = time_reference(mesh, mat, EFFECT_SETS[name], min_time)
+                    row.update(numpy_cell_steps_per_s=ref,
+                               speedup_vs_numpy=row["cell_steps_per_s"] / ref)
                 rows.append(row)
                 if progress:
-                    print(f"{prec} {sim.n_cells:>8} cells {name:<12} {rate:10.3e} cell-steps/s"
+                    print(f"{prec} {row['cells']:>8} cells {name:<12} "
+                          f"{row['cell_steps_per_s']:10.3e} cell-steps/s"
                           f"  numpy x{row['speedup_vs_numpy']:.1f}"
                           f"  {100 * row['fraction_of_bandwidth_bound']:.0f}% of bandwidth bound",
                           flush=True)
-                del sim
+    if peer and "f64" in precisions:
+        size = min(sizes, key=lambda s: abs(np.log(s / (10_000 if quick else 100_000))))
+        runtime.ensure(arch, "f64")
+        rows += _peer_rows(meshes[size].n_cells, mat, arch, 0.3 if quick else 1.0, bw["f64"],
+                           out, peer_meta, progress)
+    elif peer:
+        print("peer lammps: needs the f64 precision; peer rows skipped", flush=True)
     _write_csv(os.path.join(out, "speed.csv"), rows)
     import taichi as ti
     meta = dict(machine=platform.platform(), processor=_cpu_model(), cpus=os.cpu_count(),
                 cpu_threads=ti.lang.impl.current_cfg().cpu_max_num_threads,
                 arch=arch, bandwidth_GBps={k: v / 1e9 for k, v in bw.items()})
+    if peer_meta:
+        meta["peer"] = peer_meta
     _atomic_text(os.path.join(out, "speed.json"), json.dumps(dict(meta=meta, rows=rows), indent=2))
     _plot_speed(os.path.join(out, "speed.png"), rows)
+    return rows
+
+
+def _simulation(mesh, mat, effects, prec, arch):
+    import warnings
+
+    from .simulation import Simulation
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return Simulation(mesh, mat, effects=effects, precision=prec, arch=arch)
+
+
+def _our_row(mesh, mat, name, prec, arch, min_time, bandwidth, mesh_name="rectangle",
+             repeat=1) -> dict:
+    """The row of ti_swdvib stepping ``mesh`` loaded in tension with effect set ``name``
+    (the best of ``repeat`` timed windows)."""
+    eff = EFFECT_SETS[name]
+    sim = _loaded(_simulation(mesh, mat, eff, prec, arch))
+    compile_s, rate = time_steps(sim, min_time, repeat=repeat)
+    nbytes = bytes_per_cell_step(eff, 4 if prec == "f32" else 8)
+    return dict(engine="ti_swdvib", mesh=mesh_name, arch=arch, precision=prec,
+                cells=sim.n_cells, effects=name, compile_s=round(compile_s, 3),
+                cell_steps_per_s=rate, numpy_cell_steps_per_s=float("nan"),
+                speedup_vs_numpy=float("nan"), bytes_per_cell_step=nbytes,
+                bandwidth_GBps=bandwidth / 1e9,
+                fraction_of_bandwidth_bound=rate / (bandwidth / nbytes))
+
+
+def _peer_rows(cells, mat, arch, window, bandwidth, out, meta, progress):
+    """Rows of LAMMPS (1 and 2 MPI ranks) and of ti_swdvib (+angles, full, f64) stepping the
+    equivalent regular lattice of about ``cells`` cells, after the force check; [] with a
+    one-line note when LAMMPS is missing or the check fails. Either engine's rate is the
+    best of PEER_REPEAT timed windows of ``window`` s or more (a shared machine's other
+    work slows some windows)."""
+    from . import peer
+
+    lmp = peer.executable()
+    if lmp is None:
+        print("peer lammps: no lmp executable on PATH; peer rows skipped", flush=True)
+        return []
+    mesh = peer.regular_lattice(cells)
+    sim = _simulation(mesh, mat, EFFECT_SETS["+angles"], "f64", arch)
+    lat = peer.Lattice.of(sim.points, sim.cells, sim.cal)
+    u = peer.random_displacements(sim.n_nodes, lat.spacing)
+    sim.set_displacements(u)
+    f_ours = sim.internal_forces()
+    timed = {}
+    try:
+        with peer.workdir() as wd:
+            diff = peer.check(lmp, lat, u, f_ours, wd, sim.dt)["force_difference"]
+            if not diff <= peer.FORCE_TOLERANCE:
+                print(f"peer lammps: forces differ by {diff:.2e} of the largest (over "
+                      f"{peer.FORCE_TOLERANCE:.0e}) on the lattice; peer rows skipped", flush=True)
+                return []
+            if progress:
+                print(f"peer lammps: {sim.n_cells} cells, forces agree to {diff:.1e}", flush=True)
+            estimate = None
+            for ranks in (1, 2):
+                r = peer.rate(lmp, lat, wd, sim.dt, ranks, window, estimate, PEER_REPEAT)
+                estimate = 2.0 * r["steps_per_s"]
+                timed[ranks] = r
+                for name in ("in.lattice", f"log-{ranks}.lammps"):
+                    with open(os.path.join(wd, name)) as f:
+                        _atomic_text(os.path.join(out, f"lammps-{name}"), f.read())
+    except peer.PeerError as exc:
+        print(f"peer lammps: {exc}; peer rows skipped", flush=True)
+        return []
+    meta.update(engine="lammps", version=timed[1].get("version", ""), cells=sim.n_cells,
+                atoms=sim.n_nodes, bonds=len(lat.bonds), angles=len(lat.angles),
+                bond_types=len(lat.bond_coeffs), angle_types=len(lat.angle_coeffs),
+                force_relative_difference=diff, dt=sim.dt)
+    del sim
+    lammps2 = timed[2]["cell_steps_per_s"]
+    rows = []
+    for name in ("+angles", "full"):
+        row = _our_row(mesh, mat, name, "f64", arch, window, bandwidth, "lattice", PEER_REPEAT)
+        rows.append(dict(row, speedup_vs_lammps_2ranks=row["cell_steps_per_s"] / lammps2))
+    for ranks, r in timed.items():
+        rows.append(dict(engine=f"lammps-{ranks}rank{'s' if ranks > 1 else ''}", mesh="lattice",
+                         arch="cpu", precision="f64", cells=r["cells"], effects="+angles",
+                         cell_steps_per_s=r["cell_steps_per_s"], ranks=ranks, steps=r["steps"],
+                         loop_s=r["loop_s"], windows=PEER_REPEAT))
+    if progress:
+        for row in rows:
+            print(f"f64 {row['cells']:>8} cells lattice {row['engine']:<14} {row['effects']:<8}"
+                  f" {row['cell_steps_per_s']:10.3e} cell-steps/s", flush=True)
     return rows
 
 
@@ -230,19 +344,30 @@ def _plot_speed(path, rows):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 5), dpi=120)
+    ours = [r for r in rows if r.get("mesh", "rectangle") == "rectangle"]
     for prec, style in (("f64", "-o"), ("f32", "--s")):
         for name in EFFECT_SETS:
-            pts = sorted((r["cells"], r["cell_steps_per_s"]) for r in rows
+            pts = sorted((r["cells"], r["cell_steps_per_s"]) for r in ours
                          if r["precision"] == prec and r["effects"] == name)
             if pts:
                 ax.plot(*zip(*pts), style, label=f"{name} {prec}")
-    ref = sorted((r["cells"], r["numpy_cell_steps_per_s"]) for r in rows
+    ref = sorted((r["cells"], r["numpy_cell_steps_per_s"]) for r in ours
                  if r["precision"] == "f64" and r["effects"] == "full"
                  and np.isfinite(r["numpy_cell_steps_per_s"]))
     if ref:
         ax.plot(*zip(*ref), ":k^", label="numpy reference (full, f64)")
+    markers = {"ti_swdvib": "*", "lammps-1rank": "X", "lammps-2ranks": "P"}
+    for r in rows:
+        if r.get("mesh") == "lattice":
+            ax.plot(r["cells"], r["cell_steps_per_s"], markers.get(r["engine"], "D"),
+                    color="k" if r["engine"] != "ti_swdvib" else
+                    "C3" if r["effects"] == "full" else "C1", markersize=9,
+                    label=f"{r['engine']} {r['effects']} f64, elastic lattice")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    cells = [r["cells"] for r in rows]
+    if cells and max(cells) < 10 * min(cells):  # one size: a decade around it
+        ax.set_xlim(min(cells) / 3, max(cells) * 3)
     ax.set_xlabel("cells")
     ax.set_ylabel("cell-steps / s")
     ax.set_title("time-stepping speed")

@@ -72,6 +72,12 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="a small grid (minutes)")
     b.add_argument("--out", default=None, help="output folder (default outputs/bench-WHAT)")
     b.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
+    b.add_argument("--peer", default=None, choices=("lammps",),
+                   help="speed: also time LAMMPS (lmp on PATH) on the equivalent elastic "
+                        "lattice, after a force check")
+    b.add_argument("--cells", type=int, nargs="+", default=None,
+                   help="speed: mesh sizes [cells] (default 10k 100k 1M; --quick 10k)")
+    b.add_argument("--precision", nargs="+", default=["f64", "f32"], choices=("f64", "f32"))
     from .sweep import add_parser as add_sweep_parser
     add_sweep_parser(sub)
     rs = sub.add_parser("resume", help="continue a run from its last checkpoint")
@@ -285,7 +291,9 @@ def main(argv=None) -> int:
             from . import bench
             out = args.out or f"outputs/bench-{args.what}"
             if args.what == "speed":
-                bench.speed(out, quick=args.quick, arch=args.arch)
+                bench.speed(out, quick=args.quick, arch=args.arch, peer=args.peer,
+                            sizes=tuple(args.cells) if args.cells else None,
+                            precisions=tuple(args.precision))
             else:
                 bench.accuracy(out, quick=args.quick)
             print(f"results in {out}")

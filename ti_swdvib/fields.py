@@ -3,12 +3,13 @@
 Cell stress (the "stress" field of the renderer and of the VTU series)
 ----------------------------------------------------------------------
 The Cauchy stress of a cell is the virial of the forces its own bonds and corners exert on
-its three nodes, at the current displacements:
+its nodes (3 of a triangle, 4 of a tetrahedron), at the current displacements:
 
     sigma = -1/(A t) * sym( sum_a (x_a - x_c) (x) f_a )            [Pa]
 
 x_a are the deformed node positions, x_c the cell centroid, f_a the force of the cell on
-node a (bonds *and* corner angles), A the reference cell area, t the thickness. For the
+node a (bonds *and* corner angles), A the reference cell area, t the thickness (A t is
+the cell's volume V in 3D, where the calibration's area holds V and t = 1). For the
 bonds alone this is the classic bond virial sigma = 1/(A t) sum_b T_b l_b n_b n_b^T with
 the bond tension T_b = k_b l0_b g(eps_b, eps_p, alive) (zero for a broken bond). The corner
 terms carry the shear part of the lattice stiffness (mu - K2/2): without them the virial
@@ -17,8 +18,8 @@ own cell function (``ForcePass._cell`` without state update), so the bond law, p
 strains, broken bonds and failed corners enter exactly as in the time step.
 It is evaluated in a Taichi kernel, only when asked for (``cell_stress``).
 
-Components are returned as (m, 3) [sxx, syy, sxy]; ``principal`` gives the max / min
-principal stress.
+Components are returned as (m, 3) [sxx, syy, sxy] in 2D and (m, 6) [sxx, syy, szz, syz,
+sxz, sxy] in 3D; ``principal`` gives the max / min principal stress.
 """
 from __future__ import annotations
 
@@ -105,7 +106,8 @@ def StressPass(sim):
 
 
 def cell_stress(sim) -> np.ndarray:
-    """Per-cell Cauchy stress (m, 3) [sxx, syy, sxy] [Pa] (see the module docstring)."""
+    """Per-cell Cauchy stress [Pa] (see the module docstring): (m, 3) [sxx, syy, sxy] in 2D,
+    (m, 6) [sxx, syy, szz, syz, sxz, sxy] in 3D."""
     from .state import FieldView
     p = StressPass(sim)
     p.run()
@@ -113,8 +115,15 @@ def cell_stress(sim) -> np.ndarray:
 
 
 def principal(s: np.ndarray):
-    """(max, min) principal stresses of (m,3) [sxx, syy, sxy] components."""
+    """(max, min) principal stresses of (m,3) [sxx, syy, sxy] or (m,6) [sxx, syy, szz, syz,
+    sxz, sxy] components."""
     s = np.asarray(s, float)
+    if s.shape[1] == 6:
+        T = np.empty((len(s), 3, 3))
+        for q, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))):
+            T[:, i, j] = T[:, j, i] = s[:, q]
+        w = np.linalg.eigvalsh(T)
+        return w[:, -1], w[:, 0]
     c = 0.5 * (s[:, 0] + s[:, 1])
     r = np.hypot(0.5 * (s[:, 0] - s[:, 1]), s[:, 2])
     return c + r, c - r
@@ -161,13 +170,13 @@ class FieldSeries:
             raise RuntimeError("FieldSeries is closed")
         runtime.check(sim.epoch)
         time = float(sim.time if time is None else time)
-        n = sim.n_nodes
+        n, dim = sim.n_nodes, sim.cell.dim
         pts = np.zeros((n, 3))
-        pts[:, :2] = sim.points
+        pts[:, :dim] = sim.points
 
         def vec3(a):
             out = np.zeros((n, 3))
-            out[:, :2] = a
+            out[:, :dim] = a
             return out
 
         b = sim.bond_states()
@@ -179,7 +188,7 @@ class FieldSeries:
             s = cell_stress(sim)
             s1, s2 = principal(s)
             cell.update(stress=s, max_principal_stress=s1, min_principal_stress=s2)
-        mesh = meshio.Mesh(pts, [("triangle", np.asarray(sim.cells, np.int64))],
+        mesh = meshio.Mesh(pts, [(sim.cell.export_name, np.asarray(sim.cells, np.int64))],
                            point_data={"displacement": vec3(sim.displacements),
                                        "velocity": vec3(sim.velocities)},
                            cell_data={k: [np.ascontiguousarray(v)] for k, v in cell.items()})
