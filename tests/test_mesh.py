@@ -155,8 +155,8 @@ def test_other_invalid_inputs():
         Mesh(np.zeros((0, 2)), np.zeros((0, 3), dtype=int))
     with pytest.raises(MeshError, match="outside 0..8"):
         Mesh(pts, np.vstack([cells, [[0, 1, 9]]]))
-    with pytest.raises(MeshError, match="tetrahedra are not supported yet"):
-        Mesh(np.zeros((4, 3)), [[0, 1, 2, 3]])
+    with pytest.raises(MeshError, match="degenerate"):
+        Mesh(np.zeros((4, 3)), [[0, 1, 2, 3]])  # a tetrahedron of zero volume
     with pytest.raises(MeshError, match="finite"):
         Mesh(np.where(np.arange(9)[:, None] == 3, np.nan, pts), cells)
     with pytest.raises(MeshError, match="integer"):
@@ -213,12 +213,18 @@ def test_read_quads_rejected(tmp_path):
     assert "quad" in msg and "only 3-node triangles" in msg and "\n" not in msg
 
 
-def test_read_tetra_rejected(tmp_path):
+def test_read_tetra_round_trip_and_orientation(tmp_path):
+    """Tetrahedra read as a 3D mesh; a negatively oriented one is turned over."""
     path = tmp_path / "tet.vtu"
-    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
-    meshio.write(path, meshio.Mesh(pts, [("tetra", [[0, 1, 2, 3]])]))
-    with pytest.raises(MeshError, match="tetrahedra are not supported yet"):
-        Mesh.read(path)
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], float)
+    meshio.write(path, meshio.Mesh(pts, [("tetra", [[0, 1, 2, 3], [1, 3, 2, 4]])]))
+    m = Mesh.read(path)
+    assert m.points.shape == (5, 3) and m.cells.shape == (2, 4)
+    assert np.all(m.volumes() > 0)
+    assert m.volumes() == pytest.approx([1 / 6, 1 / 3])
+    m.write(tmp_path / "again.vtu")
+    back = Mesh.read(tmp_path / "again.vtu")
+    assert np.array_equal(back.cells, m.cells) and np.array_equal(back.points, m.points)
 
 
 def test_read_missing_empty_and_garbage(tmp_path):

@@ -83,12 +83,41 @@ def triad_bandwidth(n: int = 20_000_000, repeat: int = 5) -> float:
     return 24.0 * n / best
 
 
+#: above this many cells the bench meshes a jittered grid in numpy instead of gmsh (a few
+#: seconds instead of minutes for the GPU sizes)
+GRID_ABOVE = 2_000_000
+
+
 def _specimen(cells_target: int):
+    W, H = 0.05, 0.1
+    if cells_target > GRID_ABOVE:
+        return _grid_specimen(W, H, cells_target).renumber("hilbert")
     from .geometry import rectangle
 
-    W, H = 0.05, 0.1
     h = float(np.sqrt(W * H / (0.433 * cells_target) * 1.08))
     return rectangle(W, H, h).renumber("hilbert")
+
+
+def _grid_specimen(W, H, cells_target, jitter=0.2, seed=0):
+    """A W x H rectangle of about ``cells_target`` triangles: a structured grid with
+    alternating diagonals, interior nodes moved by up to ``jitter`` of the spacing."""
+    from .mesh import Mesh
+
+    nx = max(2, int(round(np.sqrt(cells_target * W / (2.0 * H)))))
+    ny = max(2, int(round(cells_target / (2.0 * nx))))
+    xs, ys = np.meshgrid(np.linspace(0, W, nx + 1), np.linspace(0, H, ny + 1))
+    p = np.c_[xs.ravel(), ys.ravel()]
+    inner = (p[:, 0] > 0) & (p[:, 0] < W) & (p[:, 1] > 0) & (p[:, 1] < H)
+    rng = np.random.default_rng(seed)
+    p[inner] += jitter * rng.uniform(-1, 1, (int(inner.sum()), 2)) * np.array([W / nx, H / ny])
+    j, i = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
+    a = (j * (nx + 1) + i).ravel()
+    b, d = a + 1, a + nx + 1
+    e = d + 1
+    even = ((i + j) % 2 == 0).ravel()
+    first = np.where(even[:, None], np.c_[a, b, e], np.c_[a, b, d])
+    second = np.where(even[:, None], np.c_[a, e, d], np.c_[b, e, d])
+    return Mesh(p, np.concatenate([first, second]))
 
 
 def _material():
@@ -172,7 +201,9 @@ def speed(out: str, quick: bool = False, arch: str = "cpu", sizes=None, precisio
 
     if peer not in (None, "lammps"):
         raise InputError("peer", f"must be lammps or none (got {peer!r})")
-    sizes = sizes or ((10_000,) if quick else (10_000, 100_000, 1_000_000))
+    # a GPU is launch-bound below ~1M cells (100k fit in an H100's L2): larger sizes there
+    default = (100_000, 1_000_000, 4_000_000) if arch != "cpu" else (10_000, 100_000, 1_000_000)
+    sizes = sizes or ((10_000,) if quick else default)
     for s in sizes:
         if not (isinstance(s, (int, np.integer)) and MIN_CELLS <= s <= MAX_CELLS):
             raise InputError("cells", f"must be whole numbers in [{MIN_CELLS}, {MAX_CELLS:.0e}] "

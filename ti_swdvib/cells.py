@@ -1,8 +1,8 @@
 """Cell types: the local numbering of a cell that the kernels, the numpy reference, the
 outputs and the renderer take their shape from.
 
-Only the triangle (2D) is implemented; a tetrahedron is another CellType (NV 4, NB 6,
-NC 12), not another code path through the passes.
+The triangle (2D: NV 3, NB 3, NC 3) and the tetrahedron (3D: NV 4, NB 6, NC 12) are two
+tables of the same CellType, not two code paths through the passes.
 """
 from __future__ import annotations
 
@@ -56,6 +56,22 @@ class CellType:
         """set once a cell has started to soften (regularization "cell"); not in all_alive"""
         return 1 << (self.NB + self.NC)
 
+    @property
+    def facets(self) -> tuple:
+        """The cell's boundary pieces (NV of them, NV - 1 nodes each), oriented so that the
+        cell lies on their inner side: the edges (i, j) of a counter-clockwise triangle (the
+        cell to the left), the faces (i, j, k) of a positive tetrahedron (normal
+        (x_j - x_i) x (x_k - x_i) pointing out)."""
+        if self.dim == 2:
+            return self.bond_nodes
+        return ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))
+
+    @property
+    def gamma_N(self) -> float:
+        """gamma/N of the paper's Eq. (7) for irregular cells of this type (Zhang et al.):
+        0.33 for triangles, 0.15 for tetrahedra."""
+        return 0.33 if self.dim == 2 else 0.15
+
 
 #: counter-clockwise nodes 0, 1, 2; bond e joins e and (e+1) % 3; corner i at node i between
 #: a = x[i+1] - x[i] and b = x[i+2] - x[i], its bonds e = i and e = (i+2) % 3
@@ -67,11 +83,43 @@ TRIANGLE = CellType(
     export_name="triangle",
 )
 
-CELL_TYPES = {2: TRIANGLE}
+
+
+def _tet_corners():
+    """The 12 corners of a tetrahedron: at each node I (in order 0..3), with the other three
+    nodes o0 < o1 < o2, the angles (I, o0, o1), (I, o1, o2), (I, o2, o0)."""
+    out = []
+    for I in range(4):
+        o = [n for n in range(4) if n != I]
+        out += [(I, o[p], o[(p + 1) % 3]) for p in range(3)]
+    return tuple(out)
+
+
+def _bond_of(bonds, i, j) -> int:
+    return next(e for e, b in enumerate(bonds) if set(b) == {i, j})
+
+
+_TET_BONDS = ((0, 1), (1, 2), (2, 0), (0, 3), (1, 3), (2, 3))
+_TET_CORNERS = _tet_corners()
+
+#: positively oriented nodes 0..3 (det[x1 - x0, x2 - x0, x3 - x0] > 0); bonds 0-2 are the
+#: edges of face 012 as in the triangle, bonds 3-5 join nodes 0, 1, 2 to node 3; corner
+#: c = 3 I + p sits at node I (see _tet_corners), between a = x_J - x_I and b = x_K - x_I,
+#: theta = atan2(|a x b|, a . b) in [0, pi]; its bonds are those of I-J and I-K
+TETRAHEDRON = CellType(
+    name="tetrahedron", dim=3,
+    bond_nodes=_TET_BONDS,
+    corner_nodes=_TET_CORNERS,
+    corner_bonds=tuple((_bond_of(_TET_BONDS, I, J), _bond_of(_TET_BONDS, I, K))
+                       for I, J, K in _TET_CORNERS),
+    export_name="tetra",
+)
+
+CELL_TYPES = {2: TRIANGLE, 3: TETRAHEDRON}
 
 
 def for_dim(dim: int) -> CellType:
-    """The cell type of a mesh with ``dim`` coordinates per node."""
+    """The cell type of a mesh with ``dim`` coordinates per node (2: triangle, 3: tetrahedron)."""
     if dim not in CELL_TYPES:
-        raise NotImplementedError("only triangle cells (2D) are implemented")
+        raise NotImplementedError(f"no cell type for {dim}D meshes (2: triangles, 3: tetrahedra)")
     return CELL_TYPES[dim]

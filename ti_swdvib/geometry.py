@@ -1,13 +1,16 @@
 """Specimen geometries meshed with gmsh (OpenCASCADE kernel).
 
 All lengths are in metres and angles in degrees.  Every builder returns a
-:class:`~ti_swdvib.mesh.Mesh` of 3-node triangles; builders with a pre-crack
-or notch set ``mesh.tips`` (k, 2) [m] and ``mesh.crack`` (a dict).
+:class:`~ti_swdvib.mesh.Mesh` of 3-node triangles, ``box`` one of 4-node
+tetrahedra; builders with a pre-crack or notch set ``mesh.tips`` (k, 2) [m]
+and ``mesh.crack`` (a dict).
 
 Mesh size: ``h`` in the far field and ``h_tip`` (default ``h / 4``) near
 crack/notch tips, graded linearly over ``2 * h`` by a gmsh Threshold field.
 Meshing runs single-threaded with the Frontal-Delaunay algorithm, so the
-same arguments give the same mesh.
+same arguments give the same mesh; tetrahedra are meshed with gmsh's Delaunay
+algorithm and optimized by its Netgen pass, which removes the slivers that
+would make the lattice softer (docs/physics_3d.md).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 from .errors import InputError, MeshError
 from .mesh import Mesh
 
-__all__ = ["rectangle", "slit_specimen", "plate_with_central_crack", "notched_beam"]
+__all__ = ["rectangle", "box", "slit_specimen", "plate_with_central_crack", "notched_beam"]
 
 # gmsh keeps global state and is not thread-safe: one model at a time per process.
 _GMSH_LOCK = threading.RLock()
@@ -65,13 +68,14 @@ def _length(field: str, value) -> float:
     return v
 
 
-def _point(field: str, value) -> np.ndarray:
+def _point(field: str, value, dim: int = 2) -> np.ndarray:
+    what = "(x, y)" if dim == 2 else "(x, y, z)"
     try:
         p = np.array(value, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
-        raise InputError(field, f"must be a point (x, y) in m (got {value!r})") from None
-    if p.shape != (2,) or not np.all(np.isfinite(p)):
-        raise InputError(field, f"must be a finite point (x, y) in m (got {value!r})")
+        raise InputError(field, f"must be a point {what} in m (got {value!r})") from None
+    if p.shape != (dim,) or not np.all(np.isfinite(p)):
+        raise InputError(field, f"must be a finite point {what} in m (got {value!r})")
     return p
 
 
@@ -84,9 +88,11 @@ def _tip_size(h: float, h_tip) -> float:
     return h_tip
 
 
-def _check_cell_count(area: float, h: float, field: str = "h") -> None:
-    # An equilateral triangle of side h has area sqrt(3)/4 h^2.
-    estimate = area / (math.sqrt(3.0) / 4.0 * h * h)
+def _check_cell_count(area: float, h: float, field: str = "h", dim: int = 2) -> None:
+    # An equilateral triangle of side h has area sqrt(3)/4 h^2, a regular tetrahedron
+    # volume h^3 / (6 sqrt(2)).
+    cell = math.sqrt(3.0) / 4.0 * h * h if dim == 2 else h ** 3 / (6.0 * math.sqrt(2.0))
+    estimate = area / cell
     if estimate > _MAX_CELLS:
         raise InputError(field, f"gives about {estimate:.3g} cells (more than {_MAX_CELLS:.0e}); "
                                 f"use a larger {field} (got {h:g} m)")
@@ -155,13 +161,13 @@ def _set_size(gmsh, h: float, h_tip: float | None = None, radius: float = 0.0,
     gmsh.option.setNumber("Mesh.MeshSizeMax", h)
 
 
-def _generate(gmsh, name: str) -> Mesh:
+def _generate(gmsh, name: str, dim: int = 2) -> Mesh:
     try:
-        gmsh.model.mesh.generate(2)
+        gmsh.model.mesh.generate(dim)
     except Exception as exc:  # gmsh raises a bare Exception with its log text
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise MeshError(f"gmsh could not mesh {name}: {text}", field="geometry") from None
-    return Mesh.from_gmsh(name=name)
+    return Mesh.from_gmsh(name=name, dim=dim)
 
 
 # -------------------------------------------------------------- builders
@@ -180,6 +186,27 @@ def rectangle(width: float, height: float, h: float, *, origin=(0.0, 0.0)) -> Me
         gmsh.model.occ.synchronize()
         _set_size(gmsh, h)
         return _generate(gmsh, "rectangle")
+
+
+def box(wx: float, wy: float, wz: float, h: float, *, origin=(0.0, 0.0, 0.0)) -> Mesh:
+    """Uniform tetrahedron mesh of ``[x0, x0 + wx] x [y0, y0 + wy] x [z0, z0 + wz]``.
+
+    Parameters: wx, wy, wz (edge lengths of the box), h (target edge length) in m;
+    origin (x0, y0, z0) in m.  Meshed by gmsh (OpenCASCADE box, Delaunay, Netgen
+    optimization), single-threaded and seeded, so the same arguments give the same mesh.
+    """
+    wx, wy, wz = _length("wx", wx), _length("wy", wy), _length("wz", wz)
+    h = _positive("h", h)
+    x0, y0, z0 = _point("origin", origin, dim=3)
+    _check_cell_count(wx * wy * wz, h, dim=3)
+    with _gmsh_model("box") as gmsh:
+        gmsh.option.setNumber("Mesh.Algorithm3D", 1)  # Delaunay
+        gmsh.option.setNumber("Mesh.Optimize", 1)
+        gmsh.option.setNumber("Mesh.OptimizeNetgen", 1)
+        gmsh.model.occ.addBox(x0, y0, z0, wx, wy, wz)
+        gmsh.model.occ.synchronize()
+        _set_size(gmsh, h)
+        return _generate(gmsh, "box", dim=3)
 
 
 def _inside(p: np.ndarray, width: float, height: float) -> bool:

@@ -130,7 +130,7 @@ def synchronous_velocity(v_half, f, inv_mass, dt, c=0.0):
 def _corner_gradients(a, b):
     """d theta / d(x_J, x_K) (m, dim) each of corners with edges a = x_J - x_I and
     b = x_K - x_I (m, dim): in 2D the perpendiculars over |a|^2, |b|^2; in 3D
-    (d (b x n) - s b, d (n x a) - s a) / (|a|^2 |b|^2) with n the unit normal of a x b."""
+    (a x n)/|a|^2 and (n x b)/|b|^2 with n the unit normal of a x b."""
     if a.shape[1] == 2:
         gJ = np.stack([a[:, 1], -a[:, 0]], 1) / (a ** 2).sum(1)[:, None]
         gK = np.stack([-b[:, 1], b[:, 0]], 1) / (b ** 2).sum(1)[:, None]
@@ -138,10 +138,8 @@ def _corner_gradients(a, b):
     c = np.cross(a, b)
     s = np.linalg.norm(c, axis=1)
     n = c / np.where(s > 0, s, 1.0)[:, None]
-    d = (a * b).sum(1)
-    inv = 1.0 / ((a ** 2).sum(1) * (b ** 2).sum(1))
-    gJ = -(d[:, None] * np.cross(b, n) - s[:, None] * b) * inv[:, None]
-    gK = -(d[:, None] * np.cross(n, a) - s[:, None] * a) * inv[:, None]
+    gJ = np.cross(a, n) / (a ** 2).sum(1)[:, None]
+    gK = np.cross(n, b) / (b ** 2).sum(1)[:, None]
     return gJ, gK
 
 

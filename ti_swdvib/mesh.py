@@ -1,17 +1,17 @@
 """Unstructured simplex meshes for the lattice model.
 
-Only planar 3-node triangle meshes are supported for now.  The class keeps
-``dim`` and ``nodes_per_cell`` so that tetrahedra can be added later without
-changing its callers.
+Planar 3-node triangle meshes (2D) and 4-node tetrahedron meshes (3D).  ``dim``,
+``nodes_per_cell`` and ``cell_type`` (ti_swdvib/cells.py) say which.
 
-All coordinates are in metres, areas in m^2, angles in radians unless a name
-says ``_deg``.
+All coordinates are in metres, areas in m^2, volumes in m^3, angles in radians
+unless a name says ``_deg``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import itertools
 import warnings
 from pathlib import Path
 from typing import Callable
@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError, MeshError
 
-__all__ = ["Mesh", "hilbert_index", "morton_index"]
+__all__ = ["Mesh", "hilbert_index", "morton_index", "hilbert_index_3d", "morton_index_3d"]
 
 # Lower-dimensional boundary/marker elements that mesh files often carry next
 # to the triangles; they carry no material, so reading ignores them.
@@ -91,6 +91,48 @@ def hilbert_index(ix: np.ndarray, iy: np.ndarray, bits: int = _CURVE_BITS) -> np
     return d
 
 
+def hilbert_index_3d(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray,
+                     bits: int = _CURVE_BITS) -> np.ndarray:
+    """Hilbert-curve index of 3D integer grid coordinates in ``[0, 2**bits)`` (vectorized,
+    Skilling's transpose algorithm): a bijection onto ``[0, 8**bits)`` whose consecutive
+    indices are grid neighbours (``Mesh.renumber("hilbert")`` of tetrahedron meshes)."""
+    X = [np.asarray(v, dtype=np.int64).copy() for v in (ix, iy, iz)]
+    q = np.int64(1) << (bits - 1)
+    while q > 1:  # inverse undo of the excess work
+        p = q - 1
+        for i in range(3):
+            on = (X[i] & q) != 0
+            X[0] = np.where(on, X[0] ^ p, X[0])
+            t = np.where(on, 0, (X[0] ^ X[i]) & p)
+            X[0] ^= t
+            X[i] ^= t
+        q >>= 1
+    for i in (1, 2):  # Gray encode
+        X[i] ^= X[i - 1]
+    t = np.zeros_like(X[0])
+    q = np.int64(1) << (bits - 1)
+    while q > 1:
+        t = np.where((X[2] & q) != 0, t ^ (q - 1), t)
+        q >>= 1
+    d = np.zeros_like(X[0])
+    for b in range(bits - 1, -1, -1):  # the transposed index, most significant bit first
+        for i in range(3):
+            d = (d << 1) | (((X[i] ^ t) >> b) & 1)
+    return d
+
+
+def morton_index_3d(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray,
+                    bits: int = _CURVE_BITS) -> np.ndarray:
+    """Morton (Z-order) index of 3D integer grid coordinates in ``[0, 2**bits)``: the bits
+    of x, y and z interleaved, x in the lowest."""
+    out = np.zeros(np.shape(ix), dtype=np.int64)
+    for axis, v in enumerate((ix, iy, iz)):
+        v = np.asarray(v, dtype=np.int64)
+        for b in range(bits):
+            out |= ((v >> b) & 1) << (3 * b + axis)
+    return out
+
+
 def morton_index(ix: np.ndarray, iy: np.ndarray, bits: int = _CURVE_BITS) -> np.ndarray:
     """Morton (Z-order) index of integer grid coordinates in ``[0, 2**bits)`` (vectorized):
     the bits of x and y interleaved, x in the lowest (``Mesh.renumber("morton")``)."""
@@ -109,15 +151,16 @@ def morton_index(ix: np.ndarray, iy: np.ndarray, bits: int = _CURVE_BITS) -> np.
 
 
 class Mesh:
-    """A planar mesh of 3-node triangles.
+    """A planar mesh of 3-node triangles, or a mesh of 4-node tetrahedra.
 
     Parameters
     ----------
     points : array_like, shape (n, 2) or (n, 3)
-        Node coordinates [m].  A z column is accepted only if the mesh is flat
-        (all ``|z| <= 1e-12 * scale``); it is dropped.
-    cells : array_like of int, shape (m, 3)
-        Node indices of each triangle (0-based).
+        Node coordinates [m].  With triangles a z column is accepted only if the
+        mesh is flat (all ``|z| <= 1e-12 * scale``); it is dropped.  Tetrahedra
+        need (n, 3).
+    cells : array_like of int, shape (m, 3) or (m, 4)
+        Node indices of each triangle or tetrahedron (0-based).
     validate : bool
         Check the mesh (see below).  Turn off only for meshes known to be valid.
     name : str
@@ -125,40 +168,46 @@ class Mesh:
 
     Validation (``validate=True``) rejects, with :class:`MeshError`: an empty
     mesh, out-of-range node indices, degenerate cells (repeated node, or
-    ``|A| <= 1e-12 * (longest edge)^2``), duplicate cells (same node set) and
-    duplicate nodes (closer than ``1e-9`` times the bounding-box diagonal).
+    ``|A| <= 1e-12 * (longest edge)^2``, for tetrahedra ``|V| <= 1e-12 *
+    (longest edge)^3``), duplicate cells (same node set) and duplicate nodes
+    (closer than ``1e-9`` times the bounding-box diagonal).
     Nodes used by no cell are dropped with a warning and the cells renumbered.
-    Clockwise cells are always reoriented to counter-clockwise; their number
-    is kept in ``reoriented``.  Afterwards every cell has positive area.
+    Clockwise triangles (tetrahedra of negative volume) are always reoriented by
+    swapping their local nodes 1 and 2; their number is kept in ``reoriented``.
+    Afterwards every cell has positive area (volume).
 
     Attributes
     ----------
-    points : ndarray float64 (n, 2), read-only, C-contiguous [m]
-    cells : ndarray int32 (m, 3), read-only, counter-clockwise
-    dim : int (2)
-    nodes_per_cell : int (3)
-    reoriented : int, number of cells flipped to counter-clockwise
+    points : ndarray float64 (n, dim), read-only, C-contiguous [m]
+    cells : ndarray int32 (m, dim + 1), read-only, counter-clockwise (positive)
+    dim : int (2 or 3)
+    nodes_per_cell : int (3 or 4)
+    cell_type : cells.CellType (TRIANGLE or TETRAHEDRON)
+    reoriented : int, number of cells reoriented
     name : str
-    tips : ndarray (k, 2) [m], crack/notch tip points set by specimen builders
+    tips : ndarray (k, dim) [m], crack/notch tip points set by specimen builders
         (empty when there are none)
     crack : dict or None, pre-crack description set by specimen builders
     """
 
     def __init__(self, points, cells, *, validate: bool = True, name: str = ""):
+        from .cells import for_dim
+
         self.name = str(name)
-        self.dim = 2
-        self.nodes_per_cell = 3
-        self.tips = np.zeros((0, 2))
+        self.dim = 3 if np.ndim(cells) == 2 and np.shape(cells)[1] == 4 else 2
+        self.nodes_per_cell = self.dim + 1
+        self.cell_type = for_dim(self.dim)
+        self.tips = np.zeros((0, self.dim))
         self.crack: dict | None = None
         self._cache: dict = {}
 
-        pts = self._as_points(points)
+        pts = self._as_points(points, self.dim)
         cls = self._as_cells(cells)
         if validate:
             pts, cls = self._validate(pts, cls)
 
         # Reorient clockwise cells by swapping two corners (cheap, so always done).
-        area2 = self._signed_area2(pts, cls)
+        area2 = self._signed_measure(pts, cls)
         cw = area2 < 0
         self.reoriented = int(np.count_nonzero(cw))
         if self.reoriented:
@@ -173,12 +222,15 @@ class Mesh:
 
     # ------------------------------------------------------------------ input
     @staticmethod
-    def _as_points(points) -> np.ndarray:
+    def _as_points(points, dim: int = 2) -> np.ndarray:
         try:
             pts = np.array(points, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise MeshError(f"points must be an (n, 2) array of floats [m] ({_one_line(exc)})",
+            raise MeshError(f"points must be an (n, {dim}) array of floats [m] ({_one_line(exc)})",
                             field="mesh.points") from None
+        if dim == 3 and (pts.ndim != 2 or pts.shape[1] != 3):
+            raise MeshError(f"points of a tetrahedron mesh must have shape (n, 3) (got {pts.shape})",
+                            field="mesh.points")
         if pts.ndim != 2 or pts.shape[1] not in (2, 3):
             raise MeshError(f"points must have shape (n, 2) or (n, 3) (got {pts.shape})",
                             field="mesh.points")
@@ -186,7 +238,7 @@ class Mesh:
             bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
             raise MeshError(f"points must be finite (node {bad} is {pts[bad].tolist()})",
                             field="mesh.points")
-        if pts.shape[1] == 3:
+        if pts.shape[1] == 3 and dim == 2:
             xy = pts[:, :2]
             if len(pts):
                 scale = max(float(np.max(np.abs(xy))), float(np.ptp(xy, axis=0).max()))
@@ -204,12 +256,9 @@ class Mesh:
     @staticmethod
     def _as_cells(cells) -> np.ndarray:
         arr = np.asarray(cells)
-        if arr.ndim == 2 and arr.shape[1] == 4:
-            raise MeshError("tetrahedra are not supported yet; cells must be (m, 3) triangles",
-                            field="mesh.cells")
-        if arr.ndim != 2 or arr.shape[1] != 3:
-            raise MeshError(f"cells must have shape (m, 3) (3-node triangles) (got {arr.shape})",
-                            field="mesh.cells")
+        if arr.ndim != 2 or arr.shape[1] not in (3, 4):
+            raise MeshError(f"cells must have shape (m, 3) (3-node triangles) or (m, 4) "
+                            f"(4-node tetrahedra) (got {arr.shape})", field="mesh.cells")
         if arr.size and not np.issubdtype(arr.dtype, np.integer):
             if not (np.issubdtype(arr.dtype, np.floating) and np.all(np.isfinite(arr))
                     and np.all(arr == np.round(arr))):
@@ -224,11 +273,27 @@ class Mesh:
         a, b = p1 - p0, p2 - p0
         return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
 
+    @staticmethod
+    def _signed_volume6(pts: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        """Six times the signed volume of each tetrahedron [m^3] (positive when positively
+        oriented: det[x1 - x0, x2 - x0, x3 - x0] > 0)."""
+        p0 = pts[cls[:, 0]]
+        a, b, c = pts[cls[:, 1]] - p0, pts[cls[:, 2]] - p0, pts[cls[:, 3]] - p0
+        return np.einsum("mi,mi->m", np.cross(a, b), c)
+
+    @classmethod
+    def _signed_measure(cls_, pts: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        """Twice the signed area (triangles) or six times the signed volume (tetrahedra)."""
+        if cls.shape[1] == 3:
+            return cls_._signed_area2(pts, cls)
+        return cls_._signed_volume6(pts, cls)
+
     @classmethod
     def _validate(cls_, pts: np.ndarray, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, m = len(pts), len(cls)
+        what = "triangle" if cls.shape[1] == 3 else "tetrahedron"
         if n == 0 or m == 0:
-            raise MeshError(f"mesh is empty ({n} nodes, {m} cells); at least one triangle is needed")
+            raise MeshError(f"mesh is empty ({n} nodes, {m} cells); at least one {what} is needed")
         if n > np.iinfo(np.int32).max:
             raise MeshError(f"too many nodes ({n}); at most {np.iinfo(np.int32).max} are supported")
 
@@ -238,15 +303,29 @@ class Mesh:
             raise MeshError(f"{bad.size} cell(s) use node indices outside 0..{n - 1}, "
                             f"first is cell {c} with nodes {cls[c].tolist()}")
 
-        repeated = (cls[:, 0] == cls[:, 1]) | (cls[:, 1] == cls[:, 2]) | (cls[:, 2] == cls[:, 0])
-        area2 = cls_._signed_area2(pts, cls)
-        edges = pts[cls[:, [1, 2, 0]]] - pts[cls]
-        lmax2 = np.max(np.einsum("mek,mek->me", edges, edges), axis=1)
-        flat = np.abs(0.5 * area2) <= _DEGENERATE_RTOL * lmax2
-        bad = np.flatnonzero(repeated | flat)
-        if bad.size:
-            raise MeshError(f"{bad.size} degenerate cell(s) (zero area or repeated node), "
-                            f"first is cell {int(bad[0])}; cells must be proper triangles")
+        if cls.shape[1] == 3:
+            repeated = (cls[:, 0] == cls[:, 1]) | (cls[:, 1] == cls[:, 2]) | (cls[:, 2] == cls[:, 0])
+            area2 = cls_._signed_area2(pts, cls)
+            edges = pts[cls[:, [1, 2, 0]]] - pts[cls]
+            lmax2 = np.max(np.einsum("mek,mek->me", edges, edges), axis=1)
+            flat = np.abs(0.5 * area2) <= _DEGENERATE_RTOL * lmax2
+            bad = np.flatnonzero(repeated | flat)
+            if bad.size:
+                raise MeshError(f"{bad.size} degenerate cell(s) (zero area or repeated node), "
+                                f"first is cell {int(bad[0])}; cells must be proper triangles")
+        else:
+            srt = np.sort(cls, axis=1)
+            repeated = np.any(srt[:, 1:] == srt[:, :-1], axis=1)
+            vol6 = cls_._signed_volume6(pts, cls)
+            pairs = np.array([(0, 1), (1, 2), (2, 0), (0, 3), (1, 3), (2, 3)])
+            edges = pts[cls[:, pairs[:, 1]]] - pts[cls[:, pairs[:, 0]]]
+            lmax = np.sqrt(np.max(np.einsum("mek,mek->me", edges, edges), axis=1))
+            flat = np.abs(vol6 / 6.0) <= _DEGENERATE_RTOL * lmax ** 3
+            bad = np.flatnonzero(repeated | flat)
+            if bad.size:
+                raise MeshError(f"{bad.size} degenerate cell(s) (zero volume or repeated node), "
+                                f"first is cell {int(bad[0])}; cells must be proper tetrahedra",
+                                field="mesh.cells")
 
         order, same = _group_equal_rows(np.sort(cls, axis=1))
         if np.any(same):
@@ -287,28 +366,28 @@ class Mesh:
         """Return ``(count, (i, j))`` for coincident node pairs, or None.
 
         Nodes closer than ``tol`` (per axis) share a cell of a grid of spacing
-        ``2*tol`` for at least one of the four half-spacing shifts, so sorting
+        ``2*tol`` for at least one of the 2^dim half-spacing shifts, so sorting
         by grid key finds them in O(n log n) without an O(n^2) comparison.
         """
         if len(pts) < 2:
             return None
         lo = pts.min(axis=0)
-        diag = float(np.hypot(*(pts.max(axis=0) - lo)))
+        diag = float(np.hypot(*(pts.max(axis=0) - lo))) if pts.shape[1] == 2 else \
+            float(np.linalg.norm(pts.max(axis=0) - lo))
         tol = _DUPLICATE_NODE_RTOL * diag
         if tol == 0.0:
             return (len(pts) - 1, (0, 1))
         rel = (pts - lo) / (2.0 * tol)
         found = []
-        for sx in (0.0, 0.5):
-            for sy in (0.0, 0.5):
-                keys = np.floor(rel + np.array([sx, sy])).astype(np.int64)
-                order, same = _group_equal_rows(keys)
-                k = np.flatnonzero(same)
-                if k.size:
-                    a, b = order[k], order[k + 1]
-                    close = np.all(np.abs(pts[a] - pts[b]) <= tol, axis=1)
-                    if np.any(close):
-                        found.append(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)[close])
+        for shift in itertools.product((0.0, 0.5), repeat=pts.shape[1]):
+            keys = np.floor(rel + np.array(shift)).astype(np.int64)
+            order, same = _group_equal_rows(keys)
+            k = np.flatnonzero(same)
+            if k.size:
+                a, b = order[k], order[k + 1]
+                close = np.all(np.abs(pts[a] - pts[b]) <= tol, axis=1)
+                if np.any(close):
+                    found.append(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)[close])
         if not found:
             return None
         pairs = np.unique(np.concatenate(found), axis=0)
@@ -317,10 +396,14 @@ class Mesh:
     # --------------------------------------------------------------- file I/O
     @classmethod
     def read(cls, path) -> "Mesh":
-        """Read a triangle mesh with meshio (format from the suffix: .msh, .vtu, .xdmf, ...).
+        """Read a triangle or tetrahedron mesh with meshio (format from the suffix: .msh,
+        .vtu, .xdmf, ...).
 
         Triangle blocks are merged; vertex and line blocks (boundary markers)
-        are ignored; any other cell type is an error.
+        are ignored; any other cell type is an error.  A file with tetra blocks is
+        a 3D mesh: its tetra blocks are merged and its triangle blocks (boundary
+        faces) ignored; any other cell type (hexahedron, wedge, pyramid, quad,
+        quadratic tetra10, ...) makes it a mixed mesh, which is an error.
         """
         import meshio  # local: only needed for file I/O
 
@@ -342,6 +425,8 @@ class Mesh:
         except (Exception, SystemExit) as exc:
             raise MeshError(f"cannot read {path}: {_describe(exc, path)}") from None
 
+        if any(block.type == "tetra" for block in data.cells):
+            return cls._read_tetra(data, path)
         tri_blocks, other = [], set()
         for block in data.cells:
             if block.type == "triangle":
@@ -356,6 +441,25 @@ class Mesh:
         if not tri_blocks or sum(len(b) for b in tri_blocks) == 0:
             raise MeshError(f"cannot use {path}: no triangles found; a 2D mesh of 3-node triangles is needed")
         return cls(data.points, np.concatenate(tri_blocks, axis=0), name=path.stem)
+
+    @classmethod
+    def _read_tetra(cls, data, path: Path) -> "Mesh":
+        """The tetrahedron mesh of meshio ``data`` (which has tetra blocks)."""
+        tet_blocks, other = [], set()
+        for block in data.cells:
+            if block.type == "tetra":
+                tet_blocks.append(np.asarray(block.data))
+            elif block.type not in _IGNORED_CELL_TYPES | {"triangle"}:
+                other.add(block.type)
+        if other:
+            raise MeshError(f"cannot use {path}: mixed mesh, found cell types "
+                            f"{', '.join(sorted(other | {'tetra'}))}; a 3D mesh must be 4-node "
+                            "tetrahedra only", field="mesh.cells")
+        points = np.asarray(data.points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise MeshError(f"cannot use {path}: tetrahedra need 3D points (got shape "
+                            f"{points.shape})", field="mesh.points")
+        return cls(points, np.concatenate(tet_blocks, axis=0), name=path.stem)
 
     def write(self, path) -> Path:
         """Write the mesh with meshio (format from the suffix, e.g. .vtu, .msh, .xdmf).
@@ -375,8 +479,8 @@ class Mesh:
         if not folder.is_dir():
             raise MeshError(f"cannot write {path}: folder {folder} does not exist", field="mesh.path")
         pts3 = np.zeros((self.n_nodes, 3))
-        pts3[:, :2] = self.points  # most formats expect 3D points
-        out = meshio.Mesh(pts3, [("triangle", np.asarray(self.cells))])
+        pts3[:, :self.dim] = self.points  # most formats expect 3D points
+        out = meshio.Mesh(pts3, [(self.cell_type.export_name, np.asarray(self.cells))])
         kwargs = {"data_format": "XML"} if suffix in (".xdmf", ".xmf") else {}
         from .atomic import atomic_path
         try:
@@ -388,32 +492,46 @@ class Mesh:
         return path
 
     @classmethod
-    def from_gmsh(cls, *, name: str | None = None) -> "Mesh":
-        """Build a Mesh from the current gmsh model (initialized and meshed in 2D).
+    def from_gmsh(cls, *, name: str | None = None, dim: int | None = None) -> "Mesh":
+        """Build a Mesh from the current gmsh model (initialized and meshed).
 
         Uses the nodes and the 3-node triangles (gmsh element type 2) of
-        dimension 2.  Nodes not used by a triangle (gmsh keeps nodes on
-        isolated geometry points and helper curves) are dropped silently.
+        dimension 2, or with ``dim`` 3 (the default when the model has 3D
+        elements) the 4-node tetrahedra (type 4) of dimension 3.  Nodes not used
+        by a cell (gmsh keeps nodes on isolated geometry points and helper curves)
+        are dropped silently.
         """
         import gmsh
 
         if not gmsh.isInitialized():
             raise MeshError("gmsh is not initialized; call gmsh.initialize() and mesh the model first",
                             field="gmsh")
+        if dim is None:
+            dim = 3 if len(gmsh.model.mesh.getElements(dim=3)[0]) else 2
+        # gmsh element type, nodes per cell, what they are, what is missing
+        kind, nv, what, missing = {2: (2, 3, "3-node triangles", "2D triangles"),
+                                   3: (4, 4, "4-node tetrahedra", "tetrahedra")}[dim]
         tags, coords, _ = gmsh.model.mesh.getNodes()
-        types, _, elem_nodes = gmsh.model.mesh.getElements(dim=2)
-        bad = sorted({gmsh.model.mesh.getElementProperties(t)[0] for t in types if t != 2})
+        types, _, elem_nodes = gmsh.model.mesh.getElements(dim=dim)
+        bad = sorted({gmsh.model.mesh.getElementProperties(t)[0] for t in types if t != kind})
         if bad:
-            raise MeshError(f"gmsh model has 2D elements of type {', '.join(bad)}; "
-                            "only 3-node triangles are supported", field="gmsh")
-        tri = [np.asarray(nodes, dtype=np.int64) for t, nodes in zip(types, elem_nodes) if t == 2]
-        if not tri or sum(len(t) for t in tri) == 0:
-            raise MeshError("gmsh model has no 2D triangles; generate a 2D mesh first", field="gmsh")
+            raise MeshError(f"gmsh model has {dim}D elements of type {', '.join(bad)}; "
+                            f"only {what} are supported", field="gmsh")
+        blocks = [np.asarray(nodes, dtype=np.int64) for t, nodes in zip(types, elem_nodes)
+                  if t == kind]
+        if not blocks or sum(len(b) for b in blocks) == 0:
+            raise MeshError(f"gmsh model has no {missing}; generate a {dim}D mesh first",
+                            field="gmsh")
+        return cls._from_gmsh_nodes(gmsh, tags, coords, blocks, nv, name)
+
+    @classmethod
+    def _from_gmsh_nodes(cls, gmsh, tags, coords, blocks, nodes_per_cell, name):
+        """The Mesh of gmsh node tags/coordinates and element node blocks."""
         tags = np.asarray(tags, dtype=np.int64)
         # gmsh tags are 1-based and may have gaps: map them to 0-based rows.
         lookup = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
         lookup[tags] = np.arange(len(tags))
-        cells = lookup[np.concatenate(tri).reshape(-1, 3)]
+        cells = lookup[np.concatenate(blocks).reshape(-1, nodes_per_cell)]
         pts = np.asarray(coords, dtype=np.float64).reshape(-1, 3)
         pts, cells = cls._compact(pts, cells)
         if name is None:
@@ -441,26 +559,45 @@ class Mesh:
         return self._cache[key]
 
     def areas(self) -> np.ndarray:
-        """Cell areas (m,) [m^2], all positive."""
+        """Cell areas (m,) [m^2], all positive; for tetrahedra their volumes [m^3] (the cell
+        measure, as ``Calibration.area``)."""
+        if self.dim == 3:
+            return self.volumes()
         return self._cached("areas", lambda: 0.5 * self._signed_area2(self.points, self.cells))
 
+    def volumes(self) -> np.ndarray:
+        """Tetrahedron volumes (m,) [m^3], all positive (3D meshes only)."""
+        if self.dim != 3:
+            raise MeshError("volumes() needs a tetrahedron mesh; use areas()", field="mesh")
+        return self._cached("volumes",
+                            lambda: self._signed_volume6(self.points, self.cells) / 6.0)
+
     def centroids(self) -> np.ndarray:
-        """Cell centroids (m, 2) [m]."""
+        """Cell centroids (m, dim) [m]."""
         return self._cached("centroids", lambda: self.points[self.cells].mean(axis=1))
 
     def _edge_vectors(self) -> np.ndarray:
-        """(m, 3, 2) vectors of local edge e, from local node e to node (e+1)%3 [m]."""
+        """(m, NB, dim) vectors of local edge e, from its first to its second node [m]:
+        triangles from local node e to node (e+1)%3, tetrahedra by cells.TETRAHEDRON."""
         p = self.points[self.cells]
+        if self.dim == 3:
+            b = np.array(self.cell_type.bond_nodes)
+            return p[:, b[:, 1]] - p[:, b[:, 0]]
         return p[:, [1, 2, 0]] - p
 
     def edge_lengths(self) -> np.ndarray:
-        """Edge lengths (m, 3) [m]; edge e joins local nodes e and (e+1)%3."""
+        """Edge lengths (m, NB) [m]; edge e joins local nodes e and (e+1)%3 of a triangle,
+        the bond_nodes of cells.TETRAHEDRON of a tetrahedron."""
         return self._cached("edge_lengths", lambda: np.linalg.norm(self._edge_vectors(), axis=2))
 
     def corner_angles(self) -> np.ndarray:
-        """Interior angle at each local node (m, 3) [rad]."""
+        """Interior angle at each local node (m, 3) [rad]; for tetrahedra the 12 face
+        angles (m, 12) in the corner order of cells.TETRAHEDRON."""
 
         def compute():
+            if self.dim == 3:
+                from .reference import cell_angles
+                return cell_angles(self.points[self.cells])
             ev = self._edge_vectors()
             # At node i the two edges leave along ev[i] and -ev[i-1].
             a = ev
@@ -471,10 +608,32 @@ class Mesh:
 
         return self._cached("corner_angles", compute)
 
-    def aspect_ratios(self) -> np.ndarray:
-        """Circumradius / (2 * inradius) per cell (m,); 1 for an equilateral triangle."""
+    def dihedral_angles(self) -> np.ndarray:
+        """Dihedral angles (m, 6) [rad] of tetrahedra at their 6 edges (bond order)."""
+        if self.dim != 3:
+            raise MeshError("dihedral_angles() needs a tetrahedron mesh", field="mesh")
 
         def compute():
+            p = self.points[self.cells]
+            out = []
+            for i, j in self.cell_type.bond_nodes:
+                k, l = (n for n in range(4) if n not in (i, j))
+                e = p[:, j] - p[:, i]
+                n1 = np.cross(e, p[:, k] - p[:, i])
+                n2 = np.cross(e, p[:, l] - p[:, i])
+                out.append(np.arctan2(np.linalg.norm(np.cross(n1, n2), axis=1),
+                                      np.einsum("mk,mk->m", n1, n2)))
+            return np.stack(out, axis=1)
+
+        return self._cached("dihedral_angles", compute)
+
+    def aspect_ratios(self) -> np.ndarray:
+        """Circumradius / (2 * inradius) per cell (m,); 1 for an equilateral triangle.
+        Tetrahedra: circumradius / (3 * inradius), 1 for the regular tetrahedron."""
+
+        def compute():
+            if self.dim == 3:
+                return self._tet_radius_ratios()
             ell = self.edge_lengths()
             area = self.areas()
             s = 0.5 * ell.sum(axis=1)
@@ -483,8 +642,23 @@ class Mesh:
 
         return self._cached("aspect_ratios", compute)
 
+    def _tet_radius_ratios(self) -> np.ndarray:
+        p = self.points[self.cells]
+        a, b, c = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]
+        vol6 = np.einsum("mk,mk->m", np.cross(a, b), c)
+        # circumcentre offset from node 0: (|a|^2 b x c + |b|^2 c x a + |c|^2 a x b) / (2 * 6V)
+        num = (np.einsum("mk,mk->m", a, a)[:, None] * np.cross(b, c)
+               + np.einsum("mk,mk->m", b, b)[:, None] * np.cross(c, a)
+               + np.einsum("mk,mk->m", c, c)[:, None] * np.cross(a, b))
+        R = np.linalg.norm(num, axis=1) / (2.0 * vol6)
+        faces = p[:, np.array(self.cell_type.facets)]  # (m, 4, 3 nodes, 3)
+        area = 0.5 * np.linalg.norm(np.cross(faces[:, :, 1] - faces[:, :, 0],
+                                             faces[:, :, 2] - faces[:, :, 0]), axis=2).sum(1)
+        r = 0.5 * vol6 / area  # 3 V / total face area
+        return R / (3.0 * r)
+
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounding box ``(min (2,), max (2,))`` [m]."""
+        """Bounding box ``(min (dim,), max (dim,))`` [m]."""
         return self.points.min(axis=0).copy(), self.points.max(axis=0).copy()
 
     def quality(self) -> dict:
@@ -492,21 +666,21 @@ class Mesh:
 
         Keys: min_angle_deg, max_angle_deg, max_aspect_ratio, mean_aspect_ratio
         (circumradius / (2 inradius), 1 = equilateral), min_area, max_area [m^2],
-        n_cells, n_nodes.
+        n_cells, n_nodes.  Tetrahedra: the angles are the face angles, the aspect
+        ratio is circumradius / (3 inradius), min_volume and max_volume [m^3]
+        replace the areas, and min_dihedral_deg, max_dihedral_deg are added.
         """
         ang = np.degrees(self.corner_angles())
         ar = self.aspect_ratios()
-        area = self.areas()
-        return {
-            "min_angle_deg": float(ang.min()),
-            "max_angle_deg": float(ang.max()),
-            "max_aspect_ratio": float(ar.max()),
-            "mean_aspect_ratio": float(ar.mean()),
-            "min_area": float(area.min()),
-            "max_area": float(area.max()),
-            "n_cells": self.n_cells,
-            "n_nodes": self.n_nodes,
-        }
+        out = {"min_angle_deg": float(ang.min()), "max_angle_deg": float(ang.max())}
+        if self.dim == 3:
+            dih = np.degrees(self.dihedral_angles())
+            out.update(min_dihedral_deg=float(dih.min()), max_dihedral_deg=float(dih.max()))
+        out.update(max_aspect_ratio=float(ar.max()), mean_aspect_ratio=float(ar.mean()))
+        size, name = (self.volumes(), "volume") if self.dim == 3 else (self.areas(), "area")
+        out.update({f"min_{name}": float(size.min()), f"max_{name}": float(size.max()),
+                    "n_cells": self.n_cells, "n_nodes": self.n_nodes})
+        return out
 
     # ------------------------------------------------------------ topology
     def incidence(self) -> tuple[np.ndarray, np.ndarray]:
@@ -514,7 +688,7 @@ class Mesh:
 
         Returns ``(offsets, entries)``, both int32: the corners at node ``i``
         are ``entries[offsets[i]:offsets[i+1]]``, each a flat index
-        ``c * 3 + local`` into ``cells``, ascending within each node.
+        ``c * nodes_per_cell + local`` into ``cells``, ascending within each node.
         """
 
         def compute():
@@ -529,10 +703,12 @@ class Mesh:
         return self._cached("incidence", compute)
 
     def _edge_table(self):
-        """All cell edges (3m, 2) as (a, b) with a < b, plus uniqueness info."""
+        """All cell edges (NB m, 2) as (a, b) with a < b, plus uniqueness info."""
 
         def compute():
-            directed = self.cells[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+            pairs = [0, 1, 1, 2, 2, 0] if self.dim == 2 else \
+                [n for bond in self.cell_type.bond_nodes for n in bond]
+            directed = self.cells[:, pairs].reshape(-1, 2)
             undirected = np.sort(directed, axis=1)
             order, same = _group_equal_rows(undirected)
             # group id of every sorted position, then mapped back to edge slots
@@ -554,8 +730,12 @@ class Mesh:
         """Edges used by exactly one cell (k, 2) int32, oriented as in their cell.
 
         Because cells are counter-clockwise, the domain lies to the left of
-        each boundary edge.  Edges are listed in cell order.
+        each boundary edge.  Edges are listed in cell order.  (2D; the boundary
+        of a tetrahedron mesh is ``boundary_faces``.)
         """
+        if self.dim == 3:
+            raise MeshError("boundary_edges() is the boundary of a 2D mesh; a tetrahedron "
+                            "mesh has boundary_faces()", field="mesh")
 
         def compute():
             directed, gid, counts, _ = self._edge_table()
@@ -563,19 +743,38 @@ class Mesh:
 
         return self._cached("boundary_edges", compute)
 
+    def boundary_faces(self) -> np.ndarray:
+        """Faces used by exactly one tetrahedron (k, 3) int32, listed in cell order and
+        oriented with the outward normal (x_j - x_i) x (x_k - x_i) (3D meshes only)."""
+        if self.dim != 3:
+            raise MeshError("boundary_faces() needs a tetrahedron mesh; a 2D mesh has "
+                            "boundary_edges()", field="mesh")
+
+        def compute():
+            faces = self.cells[:, np.array(self.cell_type.facets)].reshape(-1, 3)
+            order, same = _group_equal_rows(np.sort(faces, axis=1))
+            shared = np.zeros(len(faces), dtype=bool)
+            shared[order[1:][same]] = True
+            shared[order[:-1][same]] = True
+            return faces[~shared].astype(np.int32)
+
+        return self._cached("boundary_faces", compute)
+
     def boundary_nodes(self) -> np.ndarray:
-        """Sorted indices (int32) of nodes on boundary edges."""
+        """Sorted indices (int32) of nodes on boundary edges (boundary faces in 3D)."""
+        facets = self.boundary_faces if self.dim == 3 else self.boundary_edges
         return self._cached("boundary_nodes",
-                            lambda: np.unique(self.boundary_edges()).astype(np.int32))
+                            lambda: np.unique(facets()).astype(np.int32))
 
-    def nodes_where(self, predicate: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
-        """Indices (int32, ascending) of nodes where ``predicate(x, y)`` is true.
+    def nodes_where(self, predicate: Callable[..., np.ndarray]) -> np.ndarray:
+        """Indices (int32, ascending) of nodes where ``predicate(x, y)`` is true
+        (``predicate(x, y, z)`` for a 3D mesh).
 
-        ``predicate`` receives the x and y coordinate arrays [m] and must
+        ``predicate`` receives the coordinate arrays [m] and must
         return a boolean array (or scalar) broadcastable to ``(n_nodes,)``.
         """
-        x, y = self.points[:, 0], self.points[:, 1]
-        mask = np.broadcast_to(np.asarray(predicate(x, y), dtype=bool), (self.n_nodes,))
+        coords = [self.points[:, i] for i in range(self.dim)]
+        mask = np.broadcast_to(np.asarray(predicate(*coords), dtype=bool), (self.n_nodes,))
         return np.flatnonzero(mask).astype(np.int32)
 
     # -------------------------------------------------------------- reorder
@@ -587,6 +786,8 @@ class Mesh:
         index of their centroid.  Geometry and metadata (tips, crack) are kept.
         """
         funcs = {"hilbert": hilbert_index, "morton": morton_index}
+        if self.dim == 3:
+            funcs = {"hilbert": hilbert_index_3d, "morton": morton_index_3d}
         if order not in funcs:
             raise InputError("order", f"must be 'hilbert' or 'morton' (got {order!r})")
         curve = funcs[order]
@@ -598,7 +799,7 @@ class Mesh:
         def key(xy: np.ndarray) -> np.ndarray:
             # Same scale on both axes keeps the curve's cells square.
             q = np.clip(np.floor((xy - lo) / span * top), 0, top).astype(np.int64)
-            return curve(q[:, 0], q[:, 1])
+            return curve(*(q[:, i] for i in range(self.dim)))
 
         node_order = np.argsort(key(self.points), kind="stable")
         new_index = np.empty(self.n_nodes, dtype=np.int64)

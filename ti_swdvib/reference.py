@@ -1,12 +1,19 @@
 """The SW-DVIB cell physics written plainly in numpy: the reference the Taichi kernels are
 tested against, and the baseline of the speed benchmark.
 
-Conventions shared with the kernels (ti_swdvib/physics):
-- triangle cell, counter-clockwise local nodes 0, 1, 2;
-- bond e joins local nodes e and (e+1) % 3; strain eps = (l - l0) / l0;
-- corner i sits at local node i between a = x[i+1] - x[i] and b = x[i+2] - x[i],
-  theta = atan2(a x b, a . b); its bonds are e = i and e = (i+2) % 3;
-- ``alive`` is a bit mask per cell: bit e for bond e, bit 3 + i for corner i.
+Conventions shared with the kernels (ti_swdvib/physics), from the cell type
+(ti_swdvib/cells.py) of the node coordinates: x (m, 3, 2) are triangles, x (m, 4, 3)
+tetrahedra:
+- triangle cell, counter-clockwise local nodes 0, 1, 2; bond e joins local nodes e and
+  (e+1) % 3; corner i sits at local node i between a = x[i+1] - x[i] and
+  b = x[i+2] - x[i], theta = atan2(a x b, a . b) (signed); its bonds are e = i and
+  e = (i+2) % 3;
+- tetrahedron, positively oriented local nodes 0..3, the 6 bonds and 12 corners of
+  cells.TETRAHEDRON, theta = atan2(|a x b|, a . b) in [0, pi] (docs/physics_3d.md);
+- strain eps = (l - l0) / l0;
+- ``alive`` is a bit mask per cell: bit e for bond e, bit NB + i for corner i, and the
+  softening bit after them;
+- lam is per cell (m,) or per corner (m, NC).
 Bond forces are in units of k l0 times a strain ("g"), energies of k l0^2 times strain^2.
 """
 from __future__ import annotations
@@ -17,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cells import TRIANGLE as CELL
+from .cells import for_dim
 
 NV, NB, NC = CELL.NV, CELL.NB, CELL.NC  # nodes, bonds, corners per cell
 BOND_NODES = CELL.bond_nodes
@@ -25,6 +33,11 @@ CORNER_BONDS = CELL.corner_bonds
 ALL_ALIVE = CELL.all_alive
 #: set once a cell has started to soften (regularization "cell"); not part of ALL_ALIVE
 SOFTENING_BIT = CELL.softening_bit
+
+
+def _cell(x):
+    """The cell type of node coordinates x (..., NV, dim)."""
+    return for_dim(np.shape(x)[-1])
 
 
 @dataclass(frozen=True)
@@ -110,19 +123,20 @@ def bond_dissipation(eps_p, alive, eps_f, law: BondLaw):
 
 def equivalent_strain(X, x, c_tr, c_1):
     """Equivalent strain of the softening onset (physics/softening.py) [-] and the
-    principal direction (m,2) of triangles with reference nodes X and current nodes x
-    (m,3,2): c_tr tr(E) + c_1 E1 of the Green strain E."""
-    Dm = np.stack([X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]], -1)  # columns: reference edges
-    Du = np.stack([x[:, 1] - X[:, 1] - (x[:, 0] - X[:, 0]),
-                   x[:, 2] - X[:, 2] - (x[:, 0] - X[:, 0])], -1)
+    principal direction (m,dim) of cells with reference nodes X and current nodes x
+    (m,NV,dim): c_tr tr(E) + c_1 E1 of the Green strain E."""
+    dim = X.shape[-1]
+    Dm = np.stack([X[:, q] - X[:, 0] for q in range(1, dim + 1)], -1)  # reference edges
+    Du = np.stack([x[:, q] - X[:, q] - (x[:, 0] - X[:, 0]) for q in range(1, dim + 1)], -1)
     H = Du @ np.linalg.inv(Dm)
     E = 0.5 * (H + np.swapaxes(H, 1, 2) + np.swapaxes(H, 1, 2) @ H)
     w, v = np.linalg.eigh(E)
-    return c_tr * (w[:, 0] + w[:, 1]) + c_1 * w[:, -1], v[:, :, -1]
+    tr = w[:, 0] + w[:, 1] if dim == 2 else w[:, 0] + w[:, 1] + w[:, 2]
+    return c_tr * tr + c_1 * w[:, -1], v[:, :, -1]
 
 
 def cell_width(X, n):
-    """Width [m] of triangles (reference nodes X (m,3,2)) along unit directions n (m,2)."""
+    """Width [m] of cells (reference nodes X (m,NV,dim)) along unit directions n (m,dim)."""
     p = np.einsum("mad,md->ma", X - X[:, :1], n)
     return p.max(1) - p.min(1)
 
@@ -150,31 +164,66 @@ def _wrap(d):
     return np.where(d > np.pi, d - 2 * np.pi, np.where(d < -np.pi, d + 2 * np.pi, d))
 
 
+def _normal(c, a):
+    """Unit normals (m,3) of the corner planes with normal vectors c = a x b (m,3). Where a
+    and b are parallel (c = 0: theta exactly 0 or pi) theta = atan2(|a x b|, a . b) has a
+    cone point, and any unit vector normal to a gives a valid (sub)gradient: the cross
+    product of a with the coordinate axis least aligned with it is taken there."""
+    s = np.sqrt((c ** 2).sum(-1))
+    flat = s <= 1e-300
+    if np.any(flat):
+        axis = np.eye(3)[np.argmin(np.abs(a), axis=-1)]
+        c = np.where(flat[:, None], np.cross(a, axis), c)
+        s = np.sqrt((c ** 2).sum(-1))
+    return c / s[:, None]
+
+
+def corner_gradient(a, b):
+    """Angle of corners with edges a, b (m,dim), and the vectors vJ, vK with
+    d theta / d x_J = vJ / |a|^2, d theta / d x_K = vK / |b|^2. 2D: signed
+    atan2(a x b, a . b), vJ = (a_y, -a_x), vK = (-b_y, b_x). 3D: atan2(|a x b|, a . b) in
+    [0, pi], vJ = a x n, vK = n x b with n the unit normal of a x b (docs/physics_3d.md)."""
+    if a.shape[-1] == 2:
+        cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        return (np.arctan2(cross, (a * b).sum(-1)), np.stack([a[:, 1], -a[:, 0]], -1),
+                np.stack([-b[:, 1], b[:, 0]], -1))
+    c = np.cross(a, b)
+    n = _normal(c, a)
+    return np.arctan2(np.sqrt((c ** 2).sum(-1)), (a * b).sum(-1)), np.cross(a, n), np.cross(n, b)
+
+
+def _lam(lam, c):
+    """lam of corner c: per cell (m,) or per corner (m, NC)."""
+    return lam if np.ndim(lam) == 1 else lam[:, c]
+
+
 def _corners(x, f, alive, theta0, lam, eps_theta, check, scale=1.0):
-    """Add the corner forces of cells at x (m,3,2) into f, each torque scaled by ``scale``
+    """Add the corner forces of cells at x (m,NV,dim) into f, each torque scaled by ``scale``
     (1 - D of cell softening); with ``check`` a corner fails for good once a bond of its
     is broken or |dtheta| > eps_theta theta0. Returns (alive, released energy [J], the
     unscaled energy of the corners still acting [J])."""
+    cell = _cell(x)
     released = np.zeros(x.shape[0])
     w = np.zeros(x.shape[0])
-    for c, (I, J, K) in enumerate(CORNER_NODES):
+    for c, (I, J, K) in enumerate(cell.corner_nodes):
         a = x[:, J] - x[:, I]
         b = x[:, K] - x[:, I]
-        cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-        dth = _wrap(np.arctan2(cross, (a * b).sum(-1)) - theta0[:, c])
-        bit = 1 << (NB + c)
+        theta, vJ, vK = corner_gradient(a, b)
+        dth = _wrap(theta - theta0[:, c])
+        lc = _lam(lam, c)
+        bit = 1 << (cell.NB + c)
         on = alive & bit != 0
         if check:
-            b1, b2 = CORNER_BONDS[c]
+            b1, b2 = cell.corner_bonds[c]
             bonds_ok = ((alive >> b1) & 1 == 1) & ((alive >> b2) & 1 == 1)
             dies = on & ~(bonds_ok & (np.abs(dth) <= eps_theta * theta0[:, c]))
-            released += np.where(dies, 0.5 * scale * lam * dth ** 2, 0.0)
+            released += np.where(dies, 0.5 * scale * lc * dth ** 2, 0.0)
             alive = np.where(dies, alive & ~bit, alive)
             on = on & ~dies
-        w += np.where(on, 0.5 * lam * dth ** 2, 0.0)
-        T = np.where(on, scale * lam * dth, 0.0)
-        fJ = -T[:, None] * np.stack([a[:, 1], -a[:, 0]], -1) / (a ** 2).sum(-1)[:, None]
-        fK = -T[:, None] * np.stack([-b[:, 1], b[:, 0]], -1) / (b ** 2).sum(-1)[:, None]
+        w += np.where(on, 0.5 * lc * dth ** 2, 0.0)
+        T = np.where(on, scale * lc * dth, 0.0)
+        fJ = -T[:, None] * vJ / (a ** 2).sum(-1)[:, None]
+        fK = -T[:, None] * vK / (b ** 2).sum(-1)[:, None]
         f[:, J] += fJ
         f[:, K] += fK
         f[:, I] -= fJ + fK
@@ -185,16 +234,18 @@ def cell_forces(x, l0, k, eps_f, eps_p, alive, theta0, lam, law: BondLaw,
                 angles=True, eps_theta=math.inf, update=True):
     """Internal forces of cells and their updated state.
 
-    x (m,3,2) current node positions [m]; l0, k, eps_f, eps_p, theta0 (m,3); lam (m,);
-    alive (m,) int bit mask. Returns forces (m,3,2) [N], eps_p (m,3), alive (m,),
-    released (m,) corner energy [J] released by corners that failed in this call.
+    x (m,NV,dim) current node positions [m] (triangles (m,3,2), tetrahedra (m,4,3));
+    l0, k, eps_f, eps_p (m,NB); theta0 (m,NC); lam (m,) or (m,NC); alive (m,) int bit
+    mask. Returns forces (m,NV,dim) [N], eps_p (m,NB), alive (m,), released (m,) corner
+    energy [J] released by corners that failed in this call.
     """
     x = np.asarray(x, float)
     m = x.shape[0]
-    f = np.zeros((m, 3, 2))
+    cell = _cell(x)
+    f = np.zeros((m, cell.NV, cell.dim))
     alive = np.asarray(alive, np.int64).copy()
     eps_p = np.asarray(eps_p, float).copy()
-    for e, (i, j) in enumerate(BOND_NODES):
+    for e, (i, j) in enumerate(cell.bond_nodes):
         d = x[:, j] - x[:, i]
         l = np.sqrt((d ** 2).sum(-1))
         eps = (l - l0[:, e]) / l0[:, e]
@@ -215,22 +266,23 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
                           angles=True, eps_theta=math.inf, update=True, x_prev=None):
     """cell_forces for regularization "cell" (physics/softening.py, forces.py).
 
-    X (m,3,2) reference node positions [m]; soft a dict with the cell state arrays
-    kappa, kappa_f, w0 (m,) and the constants kappa0, s0, band, c_tr, c_1; x_prev (m,3,2) the node
-    positions of the previous step (None: x), whose energy starts the trapezoid of a cell
-    that starts to soften. Returns forces (m,3,2) [N], eps_p, alive, released (m,) [J] and
-    the updated state dict.
+    X (m,NV,dim) reference node positions [m]; soft a dict with the cell state arrays
+    kappa, kappa_f, w0 (m,) and the constants kappa0, s0, band, c_tr, c_1; x_prev
+    (m,NV,dim) the node positions of the previous step (None: x), whose energy starts the
+    trapezoid of a cell that starts to soften. Returns forces (m,NV,dim) [N], eps_p,
+    alive, released (m,) [J] and the updated state dict.
     """
     x = np.asarray(x, float)
     m = x.shape[0]
+    cell = _cell(x)
     alive = np.asarray(alive, np.int64).copy()
     alive_in = alive.copy()
     eps_p = np.asarray(eps_p, float).copy()
     kappa, kappa_f, w0 = (np.asarray(soft[k], float).copy() for k in ("kappa", "kappa_f", "w0"))
     k0, s0 = soft["kappa0"], soft["s0"]
-    bonds = (1 << NB) - 1
+    bonds = cell.bond_mask
     live = alive & bonds != 0
-    was_soft = live & (alive & SOFTENING_BIT != 0)
+    was_soft = live & (alive & cell.softening_bit != 0)
     kap_old = np.where(was_soft, kappa, 0.0)
     kap = kap_old.copy()
     grew = np.zeros(m, bool)
@@ -241,17 +293,17 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
         with np.errstate(divide="ignore"):
             kf = np.maximum(k0 - s0 + soft["band"] / cell_width(X, n), k0)
         kappa_f = np.where(onset, kf, kappa_f)
-        alive = np.where(onset, alive | SOFTENING_BIT, alive)
+        alive = np.where(onset, alive | cell.softening_bit, alive)
         kap_old = np.where(onset, k0, kap_old)
         kap = np.where(grew, k_now, kap)
-    frozen = live & (alive & SOFTENING_BIT != 0)
+    frozen = live & (alive & cell.softening_bit != 0)
     om = np.where(frozen, softening_factor(kap, kappa_f, k0, s0), 1.0)
     om_old = np.where(frozen, softening_factor(kap_old, kappa_f, k0, s0), 1.0)
     hard = BondLaw(law.eps_y, math.inf, law.alpha, law.plasticity, fracture=False)
-    f = np.zeros((m, 3, 2))
+    f = np.zeros((m, cell.NV, cell.dim))
     w_now = np.zeros(m)
     failed = alive & bonds == 0
-    for e, (i, j) in enumerate(BOND_NODES):
+    for e, (i, j) in enumerate(cell.bond_nodes):
         d = x[:, j] - x[:, i]
         l = np.sqrt((d ** 2).sum(-1))
         eps = (l - l0[:, e]) / l0[:, e]
@@ -278,9 +330,9 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
     if update:
         w_first = w_now
         if x_prev is not None:
-            w_first = cell_energy(x_prev, l0, k, eps_p, alive_in & ALL_ALIVE, theta0, lam,
-                                  angles, above_closure=k0)
-        w_prev = np.where(alive_in & SOFTENING_BIT != 0, w0, w_first)
+            w_first = cell_energy(x_prev, l0, k, eps_p, alive_in & cell.all_alive, theta0,
+                                  lam, angles, above_closure=k0)
+        w_prev = np.where(alive_in & cell.softening_bit != 0, w0, w_first)
         step = frozen & grew
         released += np.where(step, 0.5 * (w_prev + w_now) * (om_old - om), 0.0)
         alive = np.where(step & (om <= 0.0), 0, alive)
@@ -294,8 +346,9 @@ def cell_energy(x, l0, k, eps_p, alive, theta0, lam, angles=True, above_closure=
     ``above_closure`` = delta, the bonds' energy above their closure (what cell softening
     takes) instead."""
     x = np.asarray(x, float)
+    cell = _cell(x)
     W = np.zeros(x.shape[0])
-    for e, (i, j) in enumerate(BOND_NODES):
+    for e, (i, j) in enumerate(cell.bond_nodes):
         l = np.sqrt(((x[:, j] - x[:, i]) ** 2).sum(-1))
         el = (l - l0[:, e]) / l0[:, e] - eps_p[:, e]
         on = (alive >> e) & 1 == 1
@@ -304,19 +357,66 @@ def cell_energy(x, l0, k, eps_p, alive, theta0, lam, angles=True, above_closure=
             w = w - closure(el, above_closure)[1]
         W += np.where(on, k[:, e] * l0[:, e] ** 2 * w, 0.0)
     if angles:
-        for c, (I, J, K) in enumerate(CORNER_NODES):
+        for c, (I, J, K) in enumerate(cell.corner_nodes):
             a = x[:, J] - x[:, I]
             b = x[:, K] - x[:, I]
-            dth = _wrap(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(-1))
-                        - theta0[:, c])
-            W += np.where(alive & (1 << (NB + c)) != 0, 0.5 * lam * dth ** 2, 0.0)
+            dth = _wrap(corner_angle(a, b) - theta0[:, c])
+            W += np.where(alive & (1 << (cell.NB + c)) != 0, 0.5 * _lam(lam, c) * dth ** 2,
+                          0.0)
     return W
 
 
+def corner_angle(a, b):
+    """Angle [rad] of corners with edges a, b (m,dim): signed atan2(a x b, a . b) in 2D,
+    atan2(|a x b|, a . b) in [0, pi] in 3D."""
+    if a.shape[-1] == 2:
+        return np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(-1))
+    return np.arctan2(np.sqrt((np.cross(a, b) ** 2).sum(-1)), (a * b).sum(-1))
+
+
+def cell_angles(x):
+    """Corner angles (m,NC) [rad] of cells at x (m,NV,dim), in the cell type's order."""
+    x = np.asarray(x, float)
+    return np.stack([corner_angle(x[:, J] - x[:, I], x[:, K] - x[:, I])
+                     for I, J, K in _cell(x).corner_nodes], 1)
+
+
+def rest_stiffness(X, k, lam):
+    """Stiffness matrices (m, NV dim, NV dim) [N/m] of cells at rest (x = X, every bond at
+    l0 and every corner at theta0, all alive, no plastic strain): the Hessian of the cell
+    energy there, sum_e k_e g_e g_e^T + sum_c lam_c h_c h_c^T with g_e = d l_e / d x and
+    h_c = d theta_c / d x (the second-derivative terms vanish at rest). Rows and columns
+    are node-major: index dim * local node + component."""
+    X = np.asarray(X, float)
+    cell = _cell(X)
+    m, nv, dim = X.shape
+    Kc = np.zeros((m, nv * dim, nv * dim))
+
+    def add(coef, grads):  # grads: {local node: (m,dim) gradient}
+        g = np.zeros((m, nv * dim))
+        for node, v in grads.items():
+            g[:, dim * node:dim * node + dim] += v
+        Kc[:] += coef[:, None, None] * g[:, :, None] * g[:, None, :]
+
+    for e, (i, j) in enumerate(cell.bond_nodes):
+        d = X[:, j] - X[:, i]
+        n = d / np.sqrt((d ** 2).sum(-1))[:, None]
+        add(k[:, e], {i: -n, j: n})
+    for c, (I, J, K) in enumerate(cell.corner_nodes):
+        a = X[:, J] - X[:, I]
+        b = X[:, K] - X[:, I]
+        _, vJ, vK = corner_gradient(a, b)
+        gJ = vJ / (a ** 2).sum(-1)[:, None]
+        gK = vK / (b ** 2).sum(-1)[:, None]
+        add(np.broadcast_to(_lam(lam, c), (m,)), {I: -(gJ + gK), J: gJ, K: gK})
+    return Kc
+
+
 def assemble(cells, cell_f, n_nodes):
-    """Nodal internal forces (n,2) [N] from per-cell forces (m,3,2)."""
-    out = np.zeros((n_nodes, 2))
-    np.add.at(out, np.asarray(cells).ravel(), cell_f.reshape(-1, 2))
+    """Nodal internal forces (n,dim) [N] from per-cell forces (m,NV,dim)."""
+    dim = cell_f.shape[-1]
+    out = np.zeros((n_nodes, dim))
+    np.add.at(out, np.asarray(cells).ravel(), cell_f.reshape(-1, dim))
     return out
 
 
@@ -335,8 +435,9 @@ class ReferenceModel:
         m = len(self.cells)
         self.u = np.zeros_like(self.X)
         self.v = np.zeros_like(self.X)
-        self.eps_p = np.zeros((m, 3))
-        self.alive = np.full(m, ALL_ALIVE, np.int64)
+        cell = for_dim(self.X.shape[1])
+        self.eps_p = np.zeros((m, cell.NB))
+        self.alive = np.full(m, cell.all_alive, np.int64)
         self.f = self.forces(update=True)
 
     def forces(self, update=True):

@@ -87,17 +87,14 @@ def corner_angle_3d(a, b):
 
 
 @ti.func
-def corner_forces_3d(a, b, n, torque):
-    """Forces on the far ends J (of a) and K (of b) of a 3D corner carrying lambda dtheta:
-    with theta = atan2(s, d), s = |a x b|, d = a . b and n the unit normal,
-    d theta/d a = (d (b x n) - s b) / (|a|^2 |b|^2) and
-    d theta/d b = (d (n x a) - s a) / (|a|^2 |b|^2); the corner node I takes minus their
-    sum. Collinear edges (n = 0) carry no torque: the angle has a kink there."""
-    d = a.dot(b)
-    s = a.cross(b).dot(n)
-    inv = 1.0 / (a.norm_sqr() * b.norm_sqr())
-    fJ = (-torque * inv) * (d * b.cross(n) - s * b)
-    fK = (-torque * inv) * (d * n.cross(a) - s * a)
+def corner_forces_3d(a, b, n, torque, inv_a2, inv_b2):
+    """Forces on the far ends J (of a) and K (of b) of a 3D corner carrying lambda dtheta,
+    with n the unit normal of a x b (corner_angle_3d) and inv_a2 = 1/|a|^2, inv_b2 =
+    1/|b|^2 [1/m^2]: d theta/d x_J = (a x n)/|a|^2, d theta/d x_K = (n x b)/|b|^2 (no
+    1/sin theta); the corner node I takes minus their sum. Collinear edges (n = 0) carry
+    no torque: the unsigned angle has a kink there."""
+    fJ = (-torque * inv_a2) * a.cross(n)
+    fK = (-torque * inv_b2) * n.cross(b)
     return fJ, fK
 
 

@@ -300,7 +300,8 @@ class ForcePass:
                                            inv_l[bb] * inv_l[bb])
                 else:
                     th, nrm = corner_angle_3d(a, b)
-                    fJ, fK = corner_forces_3d(a, b, nrm, torque)
+                    fJ, fK = corner_forces_3d(a, b, nrm, torque, inv_l[ba] * inv_l[ba],
+                                              inv_l[bb] * inv_l[bb])
                 fs[J, :] += fJ
                 fs[K, :] += fK
                 fs[I, :] -= fJ + fK
