@@ -51,6 +51,25 @@ def random_cells(m, size=1e-2, seed=0):
     return Mesh(np.concatenate(pts), np.array(cells))
 
 
+def random_tets(m, size=1e-2, seed=0):
+    """m disjoint random positive tetrahedra (each with its own 4 nodes), none too flat."""
+    rng = np.random.default_rng(seed)
+    pts, cells = [], []
+    while len(cells) < m:
+        c = rng.uniform(0, 1, 3) * size * 50
+        tet = c + size * rng.uniform(-1, 1, (4, 3))
+        vol = np.linalg.det(np.stack([tet[1] - tet[0], tet[2] - tet[0], tet[3] - tet[0]], 1)) / 6
+        lmax = max(np.linalg.norm(tet[i] - tet[j]) for i in range(4) for j in range(i))
+        if abs(vol) < 0.02 * lmax ** 3:
+            continue
+        if vol < 0:
+            tet = tet[[0, 2, 1, 3]]
+        k = 4 * len(cells)
+        pts.append(tet)
+        cells.append([k, k + 1, k + 2, k + 3])
+    return Mesh(np.concatenate(pts), np.array(cells))
+
+
 def stiffness_dt(sim) -> float:
     """Exact stable step 2/omega_max of the linearised lattice at rest (central differences
     of evaluate_forces; small meshes only). Leaves the simulation at rest."""

@@ -113,11 +113,55 @@ def equivalent_strain_3d(Xr, ur, c_tr, c_1):
     Du = ti.Matrix.cols([ur[1, :], ur[2, :], ur[3, :]])
     H = Du @ Dm.inverse()
     E = 0.5 * (H + H.transpose() + H.transpose() @ H)
-    w, v = ti.sym_eig(E)
-    E1 = w[0]
-    n = ti.Vector([v[0, 0], v[1, 0], v[2, 0]])
-    for i in ti.static(range(1, 3)):
-        if w[i] > E1:
-            E1 = w[i]
-            n = ti.Vector([v[0, i], v[1, i], v[2, i]])
-    return c_tr * (w[0] + w[1] + w[2]) + c_1 * E1, n
+    E1, n = largest_eigenpair_3(E)
+    return c_tr * (E[0, 0] + E[1, 1] + E[2, 2]) + c_1 * E1, n
+
+
+@ti.func
+def largest_eigenpair_3(E):
+    """Largest eigenvalue of a symmetric 3 x 3 matrix and a unit eigenvector, in closed form
+    (the trigonometric solution of the characteristic cubic; the vector as the longest
+    cross product of two rows of E - E1 I). A fraction of ti.sym_eig's code and time; where
+    the largest eigenvalue is (nearly) double any vector of its plane is returned."""
+    q = (E[0, 0] + E[1, 1] + E[2, 2]) / 3.0
+    p1 = E[0, 1] * E[0, 1] + E[0, 2] * E[0, 2] + E[1, 2] * E[1, 2]
+    d0, d1, d2 = E[0, 0] - q, E[1, 1] - q, E[2, 2] - q
+    p = ti.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1) / 6.0)
+    E1 = q
+    one = 1.0 + 0.0 * q
+    n = ti.Vector([one, 0.0 * q, 0.0 * q])
+    if p > 0.0:
+        # det((E - q I) / p) / 2 = cos(3 phi)
+        b00, b11, b22 = d0 / p, d1 / p, d2 / p
+        b01, b02, b12 = E[0, 1] / p, E[0, 2] / p, E[1, 2] / p
+        r = 0.5 * (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
+                   + b02 * (b01 * b12 - b11 * b02))
+        r = ti.min(ti.max(r, -one), one)
+        E1 = q + 2.0 * p * ti.cos(ti.acos(r) / 3.0)
+        r0 = ti.Vector([E[0, 0] - E1, E[0, 1], E[0, 2]])
+        r1 = ti.Vector([E[0, 1], E[1, 1] - E1, E[1, 2]])
+        r2 = ti.Vector([E[0, 2], E[1, 2], E[2, 2] - E1])
+        v = r0.cross(r1)
+        w = r0.cross(r2)
+        if w.norm_sqr() > v.norm_sqr():
+            v = w
+        w = r1.cross(r2)
+        if w.norm_sqr() > v.norm_sqr():
+            v = w
+        nn = v.norm_sqr()
+        if nn > 0.0:
+            n = v / ti.sqrt(nn)
+        else:  # a double largest eigenvalue: any vector normal to the single one
+            v = r0
+            if r1.norm_sqr() > v.norm_sqr():
+                v = r1
+            if r2.norm_sqr() > v.norm_sqr():
+                v = r2
+            # the single eigenvector is along the largest row; take a normal to it
+            a = ti.Vector([0.0 * q, 0.0 * q, one])
+            if ti.abs(v[2]) > ti.abs(v[0]):
+                a = ti.Vector([one, 0.0 * q, 0.0 * q])
+            u = v.cross(a)
+            if u.norm_sqr() > 0.0:
+                n = u / u.norm()
+    return E1, n

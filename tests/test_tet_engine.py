@@ -1,0 +1,196 @@
+"""The Taichi kernels on tetrahedra (3D): against the numpy reference, -grad W, the P-wave
+speed, and the energy balance of a bar that cracks."""
+import math
+
+import numpy as np
+import pytest
+
+from meshes import random_tets
+from ti_swdvib import Material, Ramp, Velocity, reference as ref
+from ti_swdvib.cells import TETRAHEDRON as TET
+from ti_swdvib.geometry import box
+from ti_swdvib.loading import edge_nodes
+from ti_swdvib.simulation import Simulation
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*crack-band")
+
+ELASTIC = Material(E=30e9, nu=0.2, rho=2700, eps_y=1.0, eps_b=2.0)
+
+
+def _states(m, seed):
+    """Plastic strains and alive masks over every branch (some bonds and corners dead)."""
+    rng = np.random.default_rng(seed)
+    eps_p = rng.choice([0.0, 1e-4, 8e-4, 1.7e-3], size=(m, TET.NB))
+    alive = np.full(m, TET.all_alive, np.int64)
+    for e in range(TET.NB):
+        alive[rng.random(m) < 0.08] &= ~(1 << e)
+    for c in range(TET.NC):
+        alive[rng.random(m) < 0.08] &= ~(1 << (TET.NB + c))
+    return eps_p, alive
+
+
+def _cell_forces(sim):
+    return sim.state.cell_f.to_numpy().reshape(sim.n_cells, TET.NV, 3)
+
+
+def test_tetrahedron_kernels_equal_numpy_reference():
+    """Regularization "paper" (bonds soften and break), plasticity, brittle corners."""
+    mesh = random_tets(600, seed=4)
+    mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0,
+                   eps_theta=0.02, regularization="paper")
+    sim = Simulation(mesh, mat)
+    cal = sim.cal
+    eps_p, alive = _states(mesh.n_cells, 3)
+    rng = np.random.default_rng(9)
+    u = 6e-3 * 1e-2 * rng.normal(size=mesh.points.shape)
+    S = sim.state
+    S.eps_p.from_numpy(eps_p)
+    S.alive.from_numpy(alive.astype(np.int32))
+    S.u.from_numpy(u)
+    sim.forces.cell_pass(True)
+    law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, True, True)
+    x = (mesh.points + u)[mesh.cells]
+    f_ref, ep_ref, al_ref, rel_ref = ref.cell_forces(
+        x, cal.l0, cal.k, cal.eps_f, eps_p, alive, cal.theta0, cal.lam, law, True,
+        cal.eps_theta, update=True)
+    f = _cell_forces(sim)
+    assert np.abs(f - f_ref).max() <= 1e-11 * np.abs(f_ref).max()
+    assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 1e-12 * np.abs(ep_ref).max()
+    assert np.array_equal(S.alive.to_numpy(), al_ref)
+    assert (al_ref != alive).any()  # bonds and corners failed in this pass
+    assert np.abs(S.released.to_numpy() - rel_ref).max() <= 1e-10 * np.abs(rel_ref).max()
+    W_ref = ref.cell_energy(x, cal.l0, cal.k, ep_ref, al_ref, cal.theta0, cal.lam, True)
+    sim.forces.cell_energies()
+    W = S.cell_energy.to_numpy()[:, 0]
+    assert np.abs(W - W_ref).max() <= 1e-11 * np.abs(W_ref).max()
+
+
+def test_tetrahedron_cell_softening_equals_numpy_reference():
+    """Regularization "cell" on tetrahedra: onsets (3D equivalent strain and width),
+    softening, failures, against the reference."""
+    mesh = random_tets(600, seed=5)
+    mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0, eps_theta=0.02)
+    sim = Simulation(mesh, mat)
+    cal = sim.cal
+    m = mesh.n_cells
+    rng = np.random.default_rng(6)
+    eps_p, alive = _states(m, 8)
+    bit, bonds = TET.softening_bit, TET.bond_mask
+    alive = np.where(rng.random(m) < 0.05, 0, alive | (rng.random(m) < 0.4) * bit)
+    alive = np.where(alive & bit != 0, alive | bonds, alive)
+    k0 = cal.kappa0
+    soft = {"kappa": np.where(alive & bit != 0, k0 * rng.uniform(1, 3, m), 0.0),
+            "kappa_f": k0 * rng.uniform(1, 6, m), "w0": rng.uniform(0, 1e-3, m),
+            "kappa0": k0, "s0": cal.s0, "band": cal.band, "c_tr": cal.c_tr, "c_1": cal.c_1}
+    u = 8e-3 * 1e-2 * rng.normal(size=mesh.points.shape)
+    S = sim.state
+    S.eps_p.from_numpy(eps_p)
+    S.alive.from_numpy(alive.astype(np.int32))
+    S.u.from_numpy(u)
+    for name in ("kappa", "kappa_f", "w0"):
+        getattr(S, name).from_numpy(soft[name])
+    sim.forces.cell_pass(True)
+    law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, True, False)
+    X = mesh.points[mesh.cells]
+    x = (mesh.points + u)[mesh.cells]
+    f_ref, ep_ref, al_ref, rel_ref, st_ref = ref.softening_cell_forces(
+        X, x, cal.l0, cal.k, eps_p, alive, cal.theta0, cal.lam, law, soft, True,
+        cal.eps_theta, update=True, x_prev=x)
+    assert np.abs(_cell_forces(sim) - f_ref).max() <= 1e-10 * np.abs(f_ref).max()
+    assert np.array_equal(S.alive.to_numpy(), al_ref)
+    assert np.abs(S.released.to_numpy() - rel_ref).max() <= 1e-9 * np.abs(rel_ref).max()
+    for name in ("kappa", "kappa_f", "w0"):
+        got, want = getattr(S, name).to_numpy(), st_ref[name]
+        assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max(), name
+    onset = (al_ref & bit != 0) & (alive & bit == 0)
+    assert onset.sum() > 10 and ((al_ref == 0) & (alive != 0)).sum() > 5
+
+
+def test_tetrahedron_forces_are_minus_energy_gradient_also_inverted():
+    mesh = random_tets(4, seed=2)
+    sim = Simulation(mesh, ELASTIC, effects=("angles",))
+    rng = np.random.default_rng(1)
+    L = 1e-2
+    u0 = 0.05 * L * rng.uniform(-1, 1, mesh.points.shape)
+    # push node 3 of the first tetrahedron through its opposite face: inverted
+    P = mesh.points
+    c = mesh.cells[0]
+    centre = P[c[:3]].mean(0)
+    u0[c[3]] = 2.0 * (centre - P[c[3]])
+    x = (P + u0)[mesh.cells]
+    vol = np.einsum("ij,ij->i", np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), x[:, 3] - x[:, 0])
+    assert vol[0] < 0 < vol[1:].min()
+
+    def stored(u):
+        sim.set_displacements(u)
+        return sim.energies()["stored"]
+
+    sim.set_displacements(u0)
+    f = sim.internal_forces()
+    h = 1e-7 * L
+    fd = np.zeros_like(u0)
+    for i in range(len(u0)):
+        for d in range(3):
+            up, um = u0.copy(), u0.copy()
+            up[i, d] += h
+            um[i, d] -= h
+            fd[i, d] = -(stored(up) - stored(um)) / (2 * h)
+    assert np.abs(fd - f).max() / np.abs(f).max() < 1e-6
+
+
+def test_p_wave_speed_of_a_3d_bar_within_2_percent():
+    """Lateral faces on rollers: a 1D (P) wave in the 3D medium, speed
+    sqrt(E (1 - nu) / ((1 + nu) (1 - 2 nu) rho))."""
+    L, B, h = 0.3, 0.012, 3e-3
+    mesh = box(L, B, B, h)
+    sim = Simulation(mesh, ELASTIC, effects=("angles",))
+    X = mesh.points
+    for side, comp in (("front", "y"), ("back", "y"), ("bottom", "z"), ("top", "z")):
+        sim.fix(edge_nodes(X, side), comp)
+    m = ELASTIC
+    c = math.sqrt(m.E * (1 - m.nu) / ((1 + m.nu) * (1 - 2 * m.nu) * m.rho))
+    rise = 15 * h / c
+    sim.prescribe(edge_nodes(X, "left"), Ramp(1e-7, rise, smooth=True), direction=(1, 0, 0),
+                  components="x")
+    x_st = 0.2
+    station = np.nonzero(np.abs(X[:, 0] - x_st) < 0.6 * h)[0]
+    times, disp = [], []
+    t_end = (x_st / c + rise) * 1.3
+    while sim.time < t_end:
+        sim.step(20)
+        times.append(sim.time)
+        disp.append(sim.displacements[station, 0].mean())
+    times, disp = np.array(times), np.array(disp)
+    # half-amplitude arrival against the input's half-amplitude time
+    t_half = np.interp(0.5e-7, disp, times)
+    speed = x_st / (t_half - 0.5 * rise)
+    assert speed == pytest.approx(c, rel=0.02), (speed, c)
+
+
+def test_a_3d_bar_cracks_with_the_energy_balanced():
+    """A bar pulled apart fast until it comes apart (regularization "cell"): energy in =
+    stored + kinetic + dissipated (measured 7.8e-4 at dt_safety 0.5; the error of the
+    onset's dissipation falls with dt: 2.5e-3 at 0.9); the fracture energy is at least
+    G_F x section (a crack crossed it) and here about 3.6 x (the fast pull damages a band
+    several cells wide, not one plane)."""
+    W, H, h = 0.012, 0.036, 3e-3
+    mesh = box(W, W, H, h)
+    G_F = 60.0
+    mat = Material(E=30e9, nu=0.2, rho=2700, eps_y=1e-3, eps_b=1.5e-3, alpha=0.2, G_F=G_F)
+    sim = Simulation(mesh, mat, dt_safety=0.5)
+    X = mesh.points
+    sim.fix(edge_nodes(X, "bottom"), "z")
+    sim.fix(np.argmin(X.sum(1)), "xy")
+    top = sim.prescribe(edge_nodes(X, "top"), Velocity(0.5), components="z")
+    peak = 0.0
+    while sim.time < 4 * 1.5e-3 * H / 0.5:
+        sim.step(200)
+        r = sim.reaction(top)[2]
+        peak = max(peak, r)
+        if peak > 0 and r < 0.02 * peak:
+            break
+    e = sim.energies()
+    assert abs(e["balance_error"]) < 1.2e-3
+    assert sim.reaction(top)[2] < 0.05 * peak  # the bar has come apart
+    ratio = e["fracture"] / (G_F * W * W)
+    assert 0.9 < ratio < 5.0, ratio
