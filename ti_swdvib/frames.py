@@ -289,18 +289,31 @@ class SceneFrames:
         self.peak_column = peak_column
         self.units = dict(units or {})
         P = sim.points
+        #: a 3D specimen is drawn by render3d (an oblique view of the crack surface and a
+        #: section), its panels shaped by the width (x) and the height (the last axis)
+        self.three_d = P.shape[1] == 3
+        up = P.shape[1] - 1
         x0, x1 = float(P[:, 0].min()), float(P[:, 0].max())
-        y0, y1 = float(P[:, 1].min()), float(P[:, 1].max())
+        y0, y1 = float(P[:, up].min()), float(P[:, up].max())
         pad = 0.02 * max(x1 - x0, y1 - y0)
         self.extent = (x0 - pad, x1 + pad, y0 - pad, y1 + pad)
         self._layout()
-        self.renderers = [
-            Renderer(sim, self.pw, self.ph, field=f, magnify=magnify, autorange=autorange,
-                     extent=self.extent, caption_band=False, bar_title=False, margin=self.m,
-                     text_height=height, **{"center": 0.0 if f == "stress" else None,
-                                            "clip": 2.0 if f == "stress" else 0.5,
-                                            **renderer_kw})
-            for f in fields]
+        if self.three_d:
+            from .render3d import Renderer3D
+            self.renderers = [
+                Renderer3D(sim, self.pw, self.ph, field=f, magnify=magnify, autorange=autorange,
+                           caption_band=False, bar_title=False, margin=self.m,
+                           center=0.0 if f == "stress" else "auto",
+                           clip=2.0 if f == "stress" else 0.5)
+                for f in fields]
+        else:
+            self.renderers = [
+                Renderer(sim, self.pw, self.ph, field=f, magnify=magnify, autorange=autorange,
+                         extent=self.extent, caption_band=False, bar_title=False, margin=self.m,
+                         text_height=height, **{"center": 0.0 if f == "stress" else None,
+                                                "clip": 2.0 if f == "stress" else 0.5,
+                                                **renderer_kw})
+                for f in fields]
         self._curve = None
 
     @property
@@ -383,19 +396,24 @@ class SceneFrames:
             T.draw(img, str(right), W - max(4, int(0.012 * W)), int(round(self.tb * 0.7)),
                    tpx, color=(90, 90, 90), anchor="right")
         rs = self.renderers
-        shared = all(r._r is rs[0]._r and r._map == rs[0]._map and r.magnify == rs[0].magnify
-                     and r._viewport == rs[0]._viewport for r in rs)
-        try:
-            for i, ((px, py), r) in enumerate(zip(self.panels, rs)):
-                img[py:py + self.ph, px:px + self.pw] = r.frame(
-                    rasterize=i == 0 or not shared, clear=i == len(rs) - 1 or not shared)
-        except BaseException:
-            rs[0]._r.clear()  # no cell ids left for the next frame
-            raise
+        if self.three_d:
+            for (px, py), r in zip(self.panels, rs):
+                img[py:py + self.ph, px:px + self.pw] = r.frame()
+        else:
+            shared = all(r._r is rs[0]._r and r._map == rs[0]._map
+                         and r.magnify == rs[0].magnify and r._viewport == rs[0]._viewport
+                         for r in rs)
+            try:
+                for i, ((px, py), r) in enumerate(zip(self.panels, rs)):
+                    img[py:py + self.ph, px:px + self.pw] = r.frame(
+                        rasterize=i == 0 or not shared, clear=i == len(rs) - 1 or not shared)
+            except BaseException:
+                rs[0]._r.clear()  # no cell ids left for the next frame
+                raise
         for (px, py), r in zip(self.panels, rs):
             title, unit, _, _ = FIELDS[r.field]
             label = title if unit == "-" else f"{title} [{unit}]"
-            cx = px + (self.pw - r.bar_band) // 2
+            cx = px + (self.pw - getattr(r, "bar_band", 0)) // 2
             T.draw(img, label, cx, py - int(round(0.3 * self.pt)), tpx, anchor="center")
         if self.curve:
             img = self._draw_curve(img, rows, row)
