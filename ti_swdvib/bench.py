@@ -127,13 +127,44 @@ def _material():
 
 
 def _loaded(sim):
+    """Tension along the last axis (y in 2D, z in 3D) at 0.05 m/s."""
     from .loading import Velocity, edge_nodes
 
     X = sim.points
-    sim.fix(edge_nodes(X, "bottom"), "y")
-    sim.fix(np.argmin(X[:, 0] + X[:, 1]), "x")
-    sim.prescribe(edge_nodes(X, "top"), Velocity(0.05), components="y")
+    axes = "xyz"[:X.shape[1]]
+    sim.fix(edge_nodes(X, "bottom"), axes[-1])
+    sim.fix(np.argmin(X.sum(1)), axes[:-1])
+    sim.prescribe(edge_nodes(X, "top"), Velocity(0.05), components=axes[-1])
     return sim
+
+
+def _tet_specimen(cells_target: int, jitter=0.15, seed=0):
+    """A 50 x 50 x 100 mm prism of about ``cells_target`` tetrahedra: cubes of a structured
+    grid split into 6 tetrahedra each (around their main diagonal), interior nodes moved
+    by up to ``jitter`` of the spacing; Hilbert-ordered."""
+    from .mesh import Mesh
+
+    W, D, H = 0.05, 0.05, 0.1
+    n = max(2, int(round((cells_target / 12.0) ** (1.0 / 3.0))))
+    nx, ny, nz = n, n, 2 * n
+    g = np.stack(np.meshgrid(np.linspace(0, W, nx + 1), np.linspace(0, D, ny + 1),
+                             np.linspace(0, H, nz + 1), indexing="ij"), -1).reshape(-1, 3)
+    inner = np.all((g > 0) & (g < [W, D, H]), axis=1)
+    rng = np.random.default_rng(seed)
+    g[inner] += jitter * rng.uniform(-1, 1, (int(inner.sum()), 3)) * np.array([W / nx, D / ny,
+                                                                               H / nz])
+
+    def node(i, j, k):
+        return (i * (ny + 1) + j) * (nz + 1) + k
+
+    i, j, k = (a.ravel() for a in np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz),
+                                               indexing="ij"))
+    c = [node(i + (q & 1), j + ((q >> 1) & 1), k + ((q >> 2) & 1)) for q in range(8)]
+    # the 6 tetrahedra of a cube around its diagonal 0-7 (Kuhn), each positively oriented
+    # or turned over by Mesh
+    paths = ((1, 3), (3, 2), (2, 6), (6, 4), (4, 5), (5, 1))
+    tets = np.concatenate([np.stack([c[0], c[a], c[b], c[7]], 1) for a, b in paths])
+    return Mesh(g, tets).renumber("hilbert")
 
 
 def time_steps(sim, min_time: float = 1.0, first: int = 10, repeat: int = 1):
@@ -232,6 +263,16 @@ def speed(out: str, quick: bool = False, arch: str = "cpu", sizes=None, precisio
                           f"  numpy x{row['speedup_vs_numpy']:.1f}"
                           f"  {100 * row['fraction_of_bandwidth_bound']:.0f}% of bandwidth bound",
                           flush=True)
+    # tetrahedra (3D): the full effect set at about 100k cells (10k quick)
+    tets = _tet_specimen(10_000 if quick else 100_000)
+    for prec in precisions:
+        runtime.ensure(arch, prec)
+        row = _our_row(tets, mat, "full", prec, arch, min_time, bw[prec], mesh_name="tetrahedra")
+        row.update(bytes_per_cell_step=float("nan"), fraction_of_bandwidth_bound=float("nan"))
+        rows.append(row)
+        if progress:
+            print(f"{prec} {row['cells']:>8} tetrahedra full   {row['cell_steps_per_s']:10.3e} "
+                  f"tet-steps/s", flush=True)
     if peer and "f64" in precisions:
         size = min(sizes, key=lambda s: abs(np.log(s / (10_000 if quick else 100_000))))
         runtime.ensure(arch, "f64")

@@ -442,7 +442,7 @@ def check_scene(scene, table=None, *, precision="f64", arch="cpu", allow_long=Fa
     lo_lg, hi_lg = LOG_RANGE.get(precision, LOG_RANGE["f64"])
     mat = scene.material
     eff = Effects.of(scene.effects)
-    points = np.ascontiguousarray(scene.mesh.points, dtype=np.float64)[:, :2]
+    points = np.ascontiguousarray(scene.mesh.points, dtype=np.float64)
     cells = np.ascontiguousarray(scene.mesh.cells, dtype=np.int64)
     n_cells, n_nodes = len(cells), len(points)
     safety = float(dt_safety if dt_safety is not None else scene.dt_safety)
