@@ -70,6 +70,24 @@ def random_tets(m, size=1e-2, seed=0):
     return Mesh(np.concatenate(pts), np.array(cells))
 
 
+def fd_forces(sim, u0, h):
+    """-dW/du (n, dim) of ``sim``'s stored energy at displacements u0 by central differences
+    of step h [m] (set_displacements, so elastic effects only)."""
+    def stored(u):
+        sim.set_displacements(u)
+        return sim.energies()["stored"]
+
+    fd = np.zeros_like(u0)
+    for i in range(u0.shape[0]):
+        for d in range(u0.shape[1]):
+            up, um = u0.copy(), u0.copy()
+            up[i, d] += h
+            um[i, d] -= h
+            fd[i, d] = -(stored(up) - stored(um)) / (2 * h)
+    sim.set_displacements(u0)
+    return fd
+
+
 def stiffness_dt(sim) -> float:
     """Exact stable step 2/omega_max of the linearised lattice at rest (central differences
     of evaluate_forces; small meshes only). Leaves the simulation at rest."""

@@ -4,16 +4,11 @@ import math
 import numpy as np
 import pytest
 
-from meshes import grid, random_cells
+from meshes import fd_forces, grid, random_cells
 from ti_swdvib import Material, reference as ref
 from ti_swdvib.simulation import Simulation
 
 ELASTIC = Material(E=30e9, nu=0.2, eps_y=1.0, eps_b=2.0, alpha=0.2)
-
-
-def _stored(sim, u):
-    sim.set_displacements(u)
-    return sim.energies()["stored"]
 
 
 @pytest.mark.parametrize("mesh_kind", ["random_cells", "grid"])
@@ -25,14 +20,7 @@ def test_forces_are_minus_energy_gradient(mesh_kind):
     u0 = 0.05 * L * rng.uniform(-1, 1, mesh.points.shape)  # distortions of several per cent
     sim.set_displacements(u0)
     f = sim.internal_forces()
-    h = 1e-6 * L
-    fd = np.zeros_like(u0)
-    for i in range(len(u0)):
-        for d in range(2):
-            up, um = u0.copy(), u0.copy()
-            up[i, d] += h
-            um[i, d] -= h
-            fd[i, d] = -(_stored(sim, up) - _stored(sim, um)) / (2 * h)
+    fd = fd_forces(sim, u0, 1e-6 * L)
     err = np.abs(fd - f).max() / np.abs(f).max()
     assert err < 1e-6, err
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from meshes import random_tets
+from meshes import fd_forces, random_tets
 from ti_swdvib import Material, Ramp, Velocity, reference as ref
 from ti_swdvib.cells import TETRAHEDRON as TET
 from ti_swdvib.geometry import box
@@ -121,20 +121,9 @@ def test_tetrahedron_forces_are_minus_energy_gradient_also_inverted():
     vol = np.einsum("ij,ij->i", np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), x[:, 3] - x[:, 0])
     assert vol[0] < 0 < vol[1:].min()
 
-    def stored(u):
-        sim.set_displacements(u)
-        return sim.energies()["stored"]
-
     sim.set_displacements(u0)
     f = sim.internal_forces()
-    h = 1e-7 * L
-    fd = np.zeros_like(u0)
-    for i in range(len(u0)):
-        for d in range(3):
-            up, um = u0.copy(), u0.copy()
-            up[i, d] += h
-            um[i, d] -= h
-            fd[i, d] = -(stored(up) - stored(um)) / (2 * h)
+    fd = fd_forces(sim, u0, 1e-7 * L)
     assert np.abs(fd - f).max() / np.abs(f).max() < 1e-6
 
 

@@ -56,7 +56,8 @@ def _make_stress_pass(slot):
             #: stress components: (xx, yy, xy) in 2D, (xx, yy, zz, yz, xz, xy) in 3D
             self.pairs = ((0, 0), (1, 1), (0, 1)) if self.dim == 2 else \
                 ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
-            self.sigma = self.buffers.add("sigma", slot.forces.real, "cell", len(self.pairs))
+            self.n_comp = len(self.pairs)
+            self.sigma = self.buffers.add("sigma", slot.forces.real, "cell", self.n_comp)
             self.buffers.finalize()
             self.loaded_for = None  # the lease whose cell areas inv_at holds
 
@@ -77,10 +78,10 @@ def _make_stress_pass(slot):
                 for a in ti.static(range(1, self.NV)):
                     xc += xr[a, :]
                 xc /= ti.static(float(self.NV))
-                sg = ti.Vector.zero(self.fp.real, len(self.pairs))
+                sg = ti.Vector.zero(self.fp.real, self.n_comp)
                 for a in ti.static(range(self.NV)):
                     r = xr[a, :] - xc
-                    for q in ti.static(range(len(self.pairs))):
+                    for q in ti.static(range(self.n_comp)):
                         i, j = ti.static(self.pairs[q])
                         if ti.static(i == j):
                             sg[q] -= r[i] * fs[a, i]

@@ -42,16 +42,14 @@ import math
 import numpy as np
 
 from .errors import InputError, MeshError
-from .geometry import _check_cell_count, _gmsh_model, _length, _number, _positive, _point
+from .geometry import (_check_cell_count, _gmsh_model, _length, _number, _positive, _point,
+                       _set_size)
 from .mesh import Mesh
 
 __all__ = ["prism_with_flaw", "FLAWS"]
 
 #: the kinds of flaw (None: no flaw)
 FLAWS = ("through", "penny", None)
-
-# The size grows from h_flaw to h over this many far-field sizes (as geometry.py).
-_GRADING_LENGTHS = 2.0
 
 
 def _flaw_kind(flaw):
@@ -202,22 +200,10 @@ def prism_with_flaw(width: float, depth: float, height: float, h: float, *,
             if kind == "penny":
                 crack["radius"] = half
         occ.synchronize()
-        field = gmsh.model.mesh.field
         if helpers:
-            dist = field.add("Distance")
-            field.setNumbers(dist, "CurvesList", helpers)
-            field.setNumber(dist, "Sampling", sampling)
-            thr = field.add("Threshold")
-            field.setNumber(thr, "InField", dist)
-            field.setNumber(thr, "SizeMin", h_flaw)
-            field.setNumber(thr, "SizeMax", h)
-            field.setNumber(thr, "DistMin", radius)
-            field.setNumber(thr, "DistMax", radius + _GRADING_LENGTHS * h)
-            field.setAsBackgroundMesh(thr)
+            _set_size(gmsh, h, h_flaw, radius, curves=helpers, sampling=sampling)
         else:
-            f = field.add("MathEval")
-            field.setString(f, "F", repr(float(h)))
-            field.setAsBackgroundMesh(f)
+            _set_size(gmsh, h)
         gmsh.option.setNumber("Mesh.MeshSizeMax", h)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(h_flaw, flaw_width if kind else h) / 4.0)
         try:
