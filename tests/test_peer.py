@@ -16,7 +16,7 @@ def _elastic(mesh):
     from ti_swdvib.simulation import Simulation
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return Simulation(mesh, bench._material(), effects=("angles",))
+        return Simulation(mesh, bench.material(), effects=("angles",))
 
 
 def test_regular_lattice_is_equilateral_and_of_the_size_asked():
@@ -58,7 +58,7 @@ def test_loop_times_are_read_from_each_run():
 def test_without_lmp_the_bench_says_so_in_one_line_and_adds_no_rows(monkeypatch, capsys):
     monkeypatch.setattr(peer, "executable", lambda name="lmp": None)
     meta = {}
-    assert bench._peer_rows(1000, bench._material(), "cpu", 0.1, 1e10, "unused", meta,
+    assert bench.peer_rows(1000, bench.material(), "cpu", 0.1, 1e10, "unused", meta,
                             True) == []
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1 and "no lmp" in lines[0] and meta == {}

@@ -120,7 +120,7 @@ def _grid_specimen(W, H, cells_target, jitter=0.2, seed=0):
     return Mesh(p, np.concatenate([first, second]))
 
 
-def _material():
+def material():
     from .material import Material
 
     return Material(E=5.17e9, nu=0.2, rho=2700, eps_y=5.1e-4, eps_b=8.67e-4, alpha=0.2, G_F=20.0)
@@ -243,7 +243,7 @@ def speed(out: str, quick: bool = False, arch: str = "cpu", sizes=None, precisio
     min_time = 0.3 if quick else 1.5
     rows = []
     meshes = {s: _specimen(s) for s in sizes}
-    mat = _material()
+    mat = material()
     bw = {}
     peer_meta = {}
     for prec in precisions:
@@ -276,7 +276,7 @@ def speed(out: str, quick: bool = False, arch: str = "cpu", sizes=None, precisio
     if peer and "f64" in precisions:
         size = min(sizes, key=lambda s: abs(np.log(s / (10_000 if quick else 100_000))))
         runtime.ensure(arch, "f64")
-        rows += _peer_rows(meshes[size].n_cells, mat, arch, 0.3 if quick else 1.0, bw["f64"],
+        rows += peer_rows(meshes[size].n_cells, mat, arch, 0.3 if quick else 1.0, bw["f64"],
                            out, peer_meta, progress)
     elif peer:
         print("peer lammps: needs the f64 precision; peer rows skipped", flush=True)
@@ -318,7 +318,7 @@ def _our_row(mesh, mat, name, prec, arch, min_time, bandwidth, mesh_name="rectan
                 fraction_of_bandwidth_bound=rate / (bandwidth / nbytes))
 
 
-def _peer_rows(cells, mat, arch, window, bandwidth, out, meta, progress):
+def peer_rows(cells, mat, arch, window, bandwidth, out, meta, progress):
     """Rows of LAMMPS (1 and 2 MPI ranks) and of ti_swdvib (+angles, full, f64) stepping the
     equivalent regular lattice of about ``cells`` cells, after the force check; [] with a
     one-line note when LAMMPS is missing or the check fails. Either engine's rate is the
@@ -392,30 +392,28 @@ def _cpu_model() -> str:
 
 
 def _atomic_text(path, text):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    from .atomic import write_text_atomic
+    write_text_atomic(path, text)
 
 
 def _write_csv(path, rows):
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="") as f:
+    """Rows (dicts) as CSV, the union of their keys as columns, floats to 6 digits."""
+    from .atomic import atomic_write
+
+    def write(f):
         names = list(dict.fromkeys(k for r in rows for k in r))  # union, in order
         w = csv.DictWriter(f, fieldnames=names, restval="")
         w.writeheader()
         for r in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    os.replace(tmp, path)
+    atomic_write(path, write, newline="")
 
 
 def _plot_speed(path, rows):
-    import matplotlib
+    from .plots import figure, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 5), dpi=120)
+    fig = figure(8, 5)
+    ax = fig.add_subplot()
     ours = [r for r in rows if r.get("mesh", "rectangle") == "rectangle"]
     for prec, style in (("f64", "-o"), ("f32", "--s")):
         for name in EFFECT_SETS:
@@ -445,11 +443,7 @@ def _plot_speed(path, rows):
     ax.set_title("time-stepping speed")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)
 
 
 # ----------------------------------------------------------------- accuracy vs cost

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .atomic import atomic_write
+
 #: relative force difference the check accepts (f64: the two engines agree to ~1e-13)
 FORCE_TOLERANCE = 1e-10
 #: significant digits two coefficients must share to become one LAMMPS type
@@ -143,8 +145,7 @@ class Lattice:
             *(f"{t + 1} {K!r} {th!r}" for t, (K, th) in enumerate(self.angle_coeffs.tolist())), "",
             "Atoms # angle", "",
         ]
-        tmp = path + ".tmp"
-        with open(tmp, "w") as f:
+        def write(f):
             f.write("\n".join(head) + "\n")
             # id molecule type x y z
             _rows(f, np.c_[ids[:n], np.ones(n, np.int64), self.atom_type + 1], x)
@@ -152,7 +153,7 @@ class Lattice:
             _rows(f, np.c_[ids[:nb], self.bond_type + 1, self.bonds + 1])
             f.write("\nAngles\n\n")
             _rows(f, np.c_[ids[:na], self.angle_type + 1, self.angles + 1])
-        os.replace(tmp, path)
+        atomic_write(path, write)
 
 
 def _rows(f, ints: np.ndarray, reals: np.ndarray | None = None):
