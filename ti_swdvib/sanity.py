@@ -65,13 +65,12 @@ class TooLongError(InputError):
 
 
 # ------------------------------------------------------------------ the speed model
-#: cell-steps/s of a scene run on the CPU (f64, all effects), measured on the 2-core Xeon
-#: VM of docs/speed.json: the stepping loop alone does 2.2e7-3.6e7 (full effects); scene
-#: runs, with their history samples, about 1.5e7
+#: cell-steps/s of a scene run on the CPU (f64, all effects), with its history samples: a
+#: round figure below what docs/speed.csv and docs/measurements.md measure
 CPU_CELL_STEPS_PER_S = 1.5e7
 #: a GPU: not measured here; a conservative guess (TI_SWDVIB_CELL_STEPS_PER_S overrides)
 GPU_CELL_STEPS_PER_S = 3e8
-#: fixed cost of one step of a tiny mesh (serial batches, measured 0.43 us at 4 cells)
+#: fixed cost of one step of a tiny mesh (serial batches; docs/measurements.md)
 STEP_OVERHEAD_S = 5e-7
 #: memory per cell [bytes], estimated (not measured) from the fields: Taichi's (~0.4 KB in
 #: f64, state.py), the numpy mesh and calibration copies (~0.6 KB), gmsh while meshing
@@ -776,8 +775,8 @@ def precheck_params(mod, given: dict, full: dict, *, precision="f64", arch="cpu"
     if cap is not None and cells > cap:
         _fail(ctx, "cells", "large", _lg(cells), " cells", "the mesh would have about",
               _lg(cap), f"the cell limit here is {cap:g}")
-    # the stable step shrinks as the smallest mesh size (measured on rock_tension at h 0.2
-    # and 0.1 mm: the steps of the meshed run within 10 % of this estimate)
+    # the stable step shrinks as the smallest mesh size (checked against meshed runs:
+    # docs/measurements.md)
     finest = min(float(full[k]) for k in sizes)
     coarsest = min(float(probe[k]) for k in sizes)
     grow = max(coarsest / finest, 1.0)
