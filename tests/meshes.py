@@ -88,6 +88,30 @@ def fd_forces(sim, u0, h):
     return fd
 
 
+def load_softening_case(sim, eps_p, alive, rng):
+    """Loads into ``sim`` a state across every branch of regularization "cell": some cells
+    dead, some softening (their bonds alive) with kappa, kappa_f and w0 drawn from ``rng``,
+    plastic strains ``eps_p``, and displacements of strains ~1e-2 x 8e-3. Returns the
+    alive masks, the softening state with the calibration's constants (the reference's
+    ``soft``) and the displacements."""
+    cal, cell, m = sim.cal, sim.cell, sim.n_cells
+    bit = cell.softening_bit
+    alive = np.where(rng.random(m) < 0.05, 0, alive | (rng.random(m) < 0.4) * bit)
+    alive = np.where(alive & bit != 0, alive | cell.bond_mask, alive)  # bonds die with the cell
+    k0 = cal.kappa0
+    soft = {"kappa": np.where(alive & bit != 0, k0 * rng.uniform(1, 3, m), 0.0),
+            "kappa_f": k0 * rng.uniform(1, 6, m), "w0": rng.uniform(0, 1e-3, m),
+            "kappa0": k0, "s0": cal.s0, "band": cal.band, "c_tr": cal.c_tr, "c_1": cal.c_1}
+    u = 8e-3 * 1e-2 * rng.normal(size=sim.points.shape)  # strains across all branches
+    S = sim.state
+    S.eps_p.from_numpy(eps_p)
+    S.alive.from_numpy(alive.astype(np.int32))
+    S.u.from_numpy(u)
+    for name in ("kappa", "kappa_f", "w0"):
+        getattr(S, name).from_numpy(soft[name])
+    return alive, soft, u
+
+
 def stiffness_dt(sim) -> float:
     """Exact stable step 2/omega_max of the linearised lattice at rest (central differences
     of evaluate_forces; small meshes only). Leaves the simulation at rest."""

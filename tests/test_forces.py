@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from meshes import fd_forces, grid, random_cells
+from meshes import fd_forces, grid, load_softening_case, random_cells
 from ti_swdvib import Material, reference as ref
 from ti_swdvib.simulation import Simulation
 
@@ -125,21 +125,10 @@ def test_cell_softening_kernels_equal_numpy_reference(effects, update):
     m = mesh.n_cells
     rng = np.random.default_rng(5)
     eps_p, alive = _bond_states_case(mesh, 6)
-    alive = np.where(rng.random(m) < 0.05, 0, alive | (rng.random(m) < 0.4) * ref.SOFTENING_BIT)
-    alive = np.where(alive & ref.SOFTENING_BIT != 0, alive | 7, alive)  # bonds die with the cell
     if "plasticity" not in effects:
         eps_p[:] = 0.0
-    k0 = cal.kappa0
-    soft = {"kappa": np.where(alive & ref.SOFTENING_BIT != 0, k0 * rng.uniform(1, 3, m), 0.0),
-            "kappa_f": k0 * rng.uniform(1, 6, m), "w0": rng.uniform(0, 1e-3, m),
-            "kappa0": k0, "s0": cal.s0, "band": cal.band, "c_tr": cal.c_tr, "c_1": cal.c_1}
-    u = 8e-3 * 1e-2 * rng.normal(size=mesh.points.shape)  # strains across all branches
+    alive, soft, u = load_softening_case(sim, eps_p, alive, rng)
     S = sim.state
-    S.eps_p.from_numpy(eps_p)
-    S.alive.from_numpy(alive.astype(np.int32))
-    S.u.from_numpy(u)
-    for name in ("kappa", "kappa_f", "w0"):
-        getattr(S, name).from_numpy(soft[name])
     sim.forces.cell_pass(update)
     law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, sim.effects.plasticity, False)
     X = mesh.points[mesh.cells]

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from meshes import fd_forces, random_tets
+from meshes import fd_forces, load_softening_case, random_tets
 from ti_swdvib import Material, Ramp, Velocity, reference as ref
 from ti_swdvib.cells import TETRAHEDRON as TET
 from ti_swdvib.geometry import box
@@ -75,20 +75,9 @@ def test_tetrahedron_cell_softening_equals_numpy_reference():
     m = mesh.n_cells
     rng = np.random.default_rng(6)
     eps_p, alive = _states(m, 8)
-    bit, bonds = TET.softening_bit, TET.bond_mask
-    alive = np.where(rng.random(m) < 0.05, 0, alive | (rng.random(m) < 0.4) * bit)
-    alive = np.where(alive & bit != 0, alive | bonds, alive)
-    k0 = cal.kappa0
-    soft = {"kappa": np.where(alive & bit != 0, k0 * rng.uniform(1, 3, m), 0.0),
-            "kappa_f": k0 * rng.uniform(1, 6, m), "w0": rng.uniform(0, 1e-3, m),
-            "kappa0": k0, "s0": cal.s0, "band": cal.band, "c_tr": cal.c_tr, "c_1": cal.c_1}
-    u = 8e-3 * 1e-2 * rng.normal(size=mesh.points.shape)
+    alive, soft, u = load_softening_case(sim, eps_p, alive, rng)
+    bit = TET.softening_bit
     S = sim.state
-    S.eps_p.from_numpy(eps_p)
-    S.alive.from_numpy(alive.astype(np.int32))
-    S.u.from_numpy(u)
-    for name in ("kappa", "kappa_f", "w0"):
-        getattr(S, name).from_numpy(soft[name])
     sim.forces.cell_pass(True)
     law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, True, False)
     X = mesh.points[mesh.cells]

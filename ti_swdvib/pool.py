@@ -17,7 +17,7 @@ import gc
 import weakref
 
 from . import runtime
-from .state import Model, State
+from .state import Model, State, counts
 
 #: smallest capacity (cells, nodes) a slot is made with
 MIN_CAPACITY = 4096
@@ -49,9 +49,7 @@ class Slot:
 
         self.key, self.cell = key, cell
         self.capacity_nodes, self.capacity_cells = capacity_nodes, capacity_cells
-        capacity = {"node": capacity_nodes, "cell": capacity_cells,
-                    "corner": capacity_cells * cell.NV, "entry": capacity_cells * cell.NV,
-                    "offset": capacity_nodes + 1, "one": 1}
+        capacity = counts(cell, capacity_nodes, capacity_cells)
         self.model = Model(cell, capacity, real, effects)
         self.state = State(cell, capacity, real, cell_softening)
         self.forces = ForcePass(cell, self.model, self.state, effects, cell_softening, real,

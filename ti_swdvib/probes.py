@@ -228,12 +228,11 @@ class CrackTipProbe:
         (``mesh.tips``, ``mesh.crack``), none if the mesh has no tips."""
         sim = getattr(run, "sim", run)
         mesh = getattr(getattr(run, "scene", None), "mesh", None) or getattr(sim, "mesh", None)
-        if np.asarray(sim.points).shape[1] != 2:
-            # crack tips and initiation angles are in-plane measures: a 3D flaw has a front
-            return cls(np.asarray(sim.points)[:, :2], np.asarray(sim.cells)[:, :3],
-                       np.zeros((0, 2)), **kw)
-        tips = np.asarray(getattr(mesh, "tips", np.zeros((0, 2))), float).reshape(-1, 2)
-        crack = getattr(mesh, "crack", None) or {}
+        tips, crack = np.zeros((0, 2)), {}
+        # tips and initiation angles are in-plane measures: a 3D flaw has a front, no tips
+        if np.asarray(sim.points).shape[1] == 2:
+            tips = np.asarray(getattr(mesh, "tips", tips), float).reshape(-1, 2)
+            crack = getattr(mesh, "crack", None) or {}
         kw.setdefault("center", crack.get("center"))
         kw.setdefault("crack_width", crack.get("width"))
         return cls(sim.points, sim.cells, tips, **kw)

@@ -424,7 +424,7 @@ class Renderer:
     @property
     def crack_bonds(self) -> int:
         """Broken bonds from which a cell is drawn as crack: ceil(crack_at x 3)."""
-        return int(math.ceil(self.crack_at * self.sim.topo.NB - 1e-9))
+        return int(math.ceil(self.crack_at * self.sim.cell.NB - 1e-9))
 
     @staticmethod
     def _check_field(field):
@@ -571,7 +571,8 @@ class Renderer:
                 self.edge_color, self.edges, bool(clear))
         img = r.image()
         if self._decor:
-            self._draw_colorbar(img, field, lo, hi, lut)
+            draw_colorbar(img, field, lo, hi, lut, self._bar, self.tick_px,
+                          self.bar_title, self.width, self.bar_band)
         if isinstance(caption, dict):
             caption = caption_for(**caption)
         if caption and self.cap_h:
@@ -579,38 +580,42 @@ class Renderer:
                          int(round(self.cap_h * 0.72)), self.font_px)
         return np.ascontiguousarray(img)
 
-    def _draw_colorbar(self, img, field, lo, hi, lut):
-        from matplotlib.ticker import MaxNLocator
-        title, unit, scale, _ = FIELDS[field]
-        bx0, bx1, by0, by1 = self._bar
-        n = by1 - by0
-        idx = np.clip(((1.0 - (np.arange(n) + 0.5) / n) * 255 + 0.5).astype(int), 0, 255)
-        img[by0:by1, bx0:bx1] = lut[idx][:, None, :]
-        dark = np.array((30, 30, 30), np.uint8)
-        img[by0 - 1:by1 + 1, [bx0 - 1, bx1]] = dark
-        img[[by0 - 1, by1], bx0 - 1:bx1 + 1] = dark
-        T = _text()
-        slo, shi = lo * scale, hi * scale
-        ticks = [t for t in MaxNLocator(nbins=5).tick_values(slo, shi)
-                 if slo - 1e-9 * (shi - slo) <= t <= shi + 1e-9 * (shi - slo)]
-        span = max(abs(slo), abs(shi))
-        step = (ticks[1] - ticks[0]) if len(ticks) > 1 else span
-        digits = max(0, -int(math.floor(math.log10(step))) if step > 0 else 0)
-        use_sci = span > 0 and (span >= 1e5 or span < 1e-3)
-        tl = max(3, (bx1 - bx0) // 3)
-        for t in ticks:
-            row = int(round(by1 - 1 - (t - slo) / (shi - slo) * (n - 1)))
-            img[row, bx1:bx1 + tl] = dark
-            lab = f"{t:.2e}" if use_sci else f"{t:.{min(digits, 6)}f}"
-            T.draw(img, lab, bx1 + tl + 4, row + self.tick_px * 0.36, self.tick_px)
-        if not self.bar_title:
-            return
-        head = f"{title} [{unit}]"
-        w = T.mask(head, self.tick_px)[0].shape[1]
-        x = self.width - self.bar_band + 4
-        if x + w > self.width - 4:  # wider than the band: end at the frame's edge
-            x = max(0, self.width - 4 - w)
-        T.draw(img, head, x, by0 - int(self.tick_px * 1.1), self.tick_px)
+
+def draw_colorbar(img, field, lo, hi, lut, bar, tick_px, bar_title, width, bar_band):
+    """The colour bar of ``field`` (values lo..hi, colours ``lut``) into ``img`` in the
+    pixel box ``bar`` = (x0, x1, y0, y1), tick labels ``tick_px`` high, and with
+    ``bar_title`` its title above it, within the frame ``width`` and its bar band."""
+    from matplotlib.ticker import MaxNLocator
+    title, unit, scale, _ = FIELDS[field]
+    bx0, bx1, by0, by1 = bar
+    n = by1 - by0
+    idx = np.clip(((1.0 - (np.arange(n) + 0.5) / n) * 255 + 0.5).astype(int), 0, 255)
+    img[by0:by1, bx0:bx1] = lut[idx][:, None, :]
+    dark = np.array((30, 30, 30), np.uint8)
+    img[by0 - 1:by1 + 1, [bx0 - 1, bx1]] = dark
+    img[[by0 - 1, by1], bx0 - 1:bx1 + 1] = dark
+    T = _text()
+    slo, shi = lo * scale, hi * scale
+    ticks = [t for t in MaxNLocator(nbins=5).tick_values(slo, shi)
+             if slo - 1e-9 * (shi - slo) <= t <= shi + 1e-9 * (shi - slo)]
+    span = max(abs(slo), abs(shi))
+    step = (ticks[1] - ticks[0]) if len(ticks) > 1 else span
+    digits = max(0, -int(math.floor(math.log10(step))) if step > 0 else 0)
+    use_sci = span > 0 and (span >= 1e5 or span < 1e-3)
+    tl = max(3, (bx1 - bx0) // 3)
+    for t in ticks:
+        row = int(round(by1 - 1 - (t - slo) / (shi - slo) * (n - 1)))
+        img[row, bx1:bx1 + tl] = dark
+        lab = f"{t:.2e}" if use_sci else f"{t:.{min(digits, 6)}f}"
+        T.draw(img, lab, bx1 + tl + 4, row + tick_px * 0.36, tick_px)
+    if not bar_title:
+        return
+    head = f"{title} [{unit}]"
+    w = T.mask(head, tick_px)[0].shape[1]
+    x = width - bar_band + 4
+    if x + w > width - 4:  # wider than the band: end at the frame's edge
+        x = max(0, width - 4 - w)
+    T.draw(img, head, x, by0 - int(tick_px * 1.1), tick_px)
 
 
 # ---------------------------------------------------------------------- PNG convenience

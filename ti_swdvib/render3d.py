@@ -84,7 +84,7 @@ import taichi as ti
 from . import runtime
 from .atomic import write_image
 from .errors import InputError
-from .render import FIELDS, Renderer, _rgb, _text, caption_for, colormap_lut
+from .render import FIELDS, _rgb, _text, caption_for, colormap_lut, draw_colorbar
 
 __all__ = ["Renderer3D", "render3d_frame", "FIELDS3D", "tet_faces"]
 
@@ -738,9 +738,8 @@ class Renderer3D:
                 T.draw(img, self._section_label(), self.panels["section"][0], self._label_row,
                        self.tick_px)
         if self._decor:
-            # the 2D renderer's colour bar (it reads _bar, tick_px, bar_title, width,
-            # bar_band of its first argument)
-            Renderer._draw_colorbar(self, img, field, lo, hi, lut)
+            draw_colorbar(img, field, lo, hi, lut, self._bar, self.tick_px, self.bar_title,
+                          self.width, self.bar_band)
         if isinstance(caption, dict):
             caption = caption_for(**caption)
         if caption and self.cap_h:

@@ -57,7 +57,7 @@ class Simulation:
         self.points = np.ascontiguousarray(mesh.points, dtype=np.float64)
         self.cells = np.ascontiguousarray(mesh.cells, dtype=np.int64)
         #: the cell type (triangle): local numbering of bonds and corners
-        self.cell = self.topo = for_dim(self.points.shape[1])
+        self.cell = for_dim(self.points.shape[1])
         damping = float(damping)
         if damping < 0 or not math.isfinite(damping):
             raise InputError("damping", f"must be a finite number >= 0 1/s (got {damping})")
@@ -129,7 +129,7 @@ class Simulation:
 
     @property
     def n_bonds(self) -> int:
-        return self.topo.NB * len(self.cells)
+        return self.cell.NB * len(self.cells)
 
     # -- boundary conditions -------------------------------------------------------------
     def prescribe(self, nodes, path: Path, direction=None, components=None) -> int:
@@ -426,8 +426,8 @@ class Simulation:
         """eps_p (m,3), bond_alive (m,3) bool, corner_alive (m,3) bool."""
         runtime.check(self.epoch)
         alive = self.state.alive.to_numpy()
-        NB = self.topo.NB
-        bits = (alive[:, None] >> np.arange(NB + self.topo.NC)) & 1
+        NB = self.cell.NB
+        bits = (alive[:, None] >> np.arange(NB + self.cell.NC)) & 1
         return {"eps_p": self.state.eps_p.to_numpy().astype(np.float64),
                 "bond_alive": bits[:, :NB].astype(bool), "corner_alive": bits[:, NB:].astype(bool)}
 
@@ -446,9 +446,9 @@ class Simulation:
         kap = self.state.kappa.to_numpy().astype(np.float64)
         kf = self.state.kappa_f.to_numpy().astype(np.float64)
         c = self.cal
-        d = np.where(alive & self.topo.softening_bit != 0,
+        d = np.where(alive & self.cell.softening_bit != 0,
                      1.0 - softening_factor(kap, kf, c.kappa0, c.s0), 0.0)
-        return np.where(alive & ((1 << self.topo.NB) - 1) == 0, 1.0, d)
+        return np.where(alive & self.cell.bond_mask == 0, 1.0, d)
 
     def damage(self) -> np.ndarray:
         """Per-cell damage (m,) [-]: the fraction of the cell's bonds that are broken, or
