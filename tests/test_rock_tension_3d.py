@@ -331,6 +331,8 @@ def test_a_coarse_run_reaches_a_sane_peak():
     f_t = strength_3d(sc.material)
     assert np.all(np.isfinite(stress))
     assert 0.2 * f_t < stress[i] < 1.1 * f_t, (stress[i], f_t)
+    # pinned: measured 1.350330 MPa (0.347 f_t) on this 3,294-tetrahedron mesh
+    assert stress[i] == pytest.approx(1.350330e6, rel=1e-5)
     assert 0 < i < len(rows) - 1 and stress[-1] < 0.5 * stress[i]  # past the peak
     assert sim.broken_bonds() > 0
 

@@ -498,20 +498,24 @@ def fine_box():
 @pytest.mark.parametrize("nu", [0.0, 0.1, 0.2, 0.25])
 def test_patch_affine_boundary(coarse_box, nu):
     """u = eps X on the whole boundary: the mean stress of the calibrated lattice is that
-    of the material within 2 % in E and 0.02 in nu."""
+    of the material (the issue asks E within 2 %, nu within 0.02). Measured: E +0.21,
+    +0.25, +0.47, +0.79 % and nu -0.0003 to -0.0011 at nu 0, 0.1, 0.2, 0.25; asserted with
+    a margin: E within 1.2 %, nu within 0.003."""
     cal = calibrate(Material(E=30e9, nu=nu), coarse_box.points, coarse_box.cells)
     E, nu_eff = dirichlet_patch(coarse_box, cal)
-    assert E / 30e9 == pytest.approx(1.0, abs=0.02)
-    assert nu_eff == pytest.approx(nu, abs=0.02)
+    assert E / 30e9 == pytest.approx(1.0, abs=0.012)
+    assert nu_eff == pytest.approx(nu, abs=0.003)
 
 
 @pytest.mark.parametrize("nu", [0.0, 0.1, 0.2, 0.25])
 def test_patch_traction_free_uniaxial(fine_box, nu):
-    """Uniaxial stress with free lateral faces: E within 2 %, nu within 0.02."""
+    """Uniaxial stress with free lateral faces (the issue asks E within 2 %, nu within
+    0.02). Measured: E -1.43, -1.30, -1.10, -1.04 % and nu -0.0011, -0.0040, -0.0071,
+    -0.0086 at nu 0, 0.1, 0.2, 0.25; asserted: E within 1.8 %, nu within 0.012."""
     cal = calibrate(Material(E=30e9, nu=nu), fine_box.points, fine_box.cells)
     E, nu_eff = uniaxial_patch(fine_box, cal)
-    assert E / 30e9 == pytest.approx(1.0, abs=0.02)
-    assert nu_eff == pytest.approx(nu, abs=0.02)
+    assert E / 30e9 == pytest.approx(1.0, abs=0.018)
+    assert nu_eff == pytest.approx(nu, abs=0.012)
 
 
 # ----------------------------------------------------------- 2D left unchanged

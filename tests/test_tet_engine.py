@@ -116,9 +116,10 @@ def test_tetrahedron_forces_are_minus_energy_gradient_also_inverted():
     assert np.abs(fd - f).max() / np.abs(f).max() < 1e-6
 
 
-def test_p_wave_speed_of_a_3d_bar_within_2_percent():
+def test_p_wave_speed_of_a_3d_bar_within_1_percent():
     """Lateral faces on rollers: a 1D (P) wave in the 3D medium, speed
-    sqrt(E (1 - nu) / ((1 + nu) (1 - 2 nu) rho))."""
+    sqrt(E (1 - nu) / ((1 + nu) (1 - 2 nu) rho)). Measured: +0.31 % at h 3 mm (10,629
+    tetrahedra), +1.94 % at h 4 mm; the test asserts 1 % (the issue asks 2 %)."""
     L, B, h = 0.3, 0.012, 3e-3
     mesh = box(L, B, B, h)
     sim = Simulation(mesh, ELASTIC, effects=("angles",))
@@ -142,7 +143,7 @@ def test_p_wave_speed_of_a_3d_bar_within_2_percent():
     # half-amplitude arrival against the input's half-amplitude time
     t_half = np.interp(0.5e-7, disp, times)
     speed = x_st / (t_half - 0.5 * rise)
-    assert speed == pytest.approx(c, rel=0.02), (speed, c)
+    assert speed == pytest.approx(c, rel=0.01), (speed, c)
 
 
 def test_a_3d_bar_cracks_with_the_energy_balanced():
@@ -171,4 +172,4 @@ def test_a_3d_bar_cracks_with_the_energy_balanced():
     assert abs(e["balance_error"]) < 1.2e-3
     assert sim.reaction(top)[2] < 0.05 * peak  # the bar has come apart
     ratio = e["fracture"] / (G_F * W * W)
-    assert 0.9 < ratio < 5.0, ratio
+    assert 3.0 < ratio < 4.2, ratio  # measured 3.59
