@@ -38,6 +38,8 @@ Parameters (name: default [unit] meaning):
     alpha: 0.2 [-] hardening slope / elastic slope
     f_t: None [Pa] lab tensile strength: eps_y and eps_b are scaled (ratio kept) so the lattice has it at any h
     regularization: cell [-] cell (a cell softens as a whole past its peak; mesh-objective) or paper (Eq. 7 per bond)
+    calibration: None [-] unused with tetrahedra (Cauchy-Born with the mesh-measured relaxation)
+    plastic_flow: None [-] unused with tetrahedra (each bond yields on its own)
     eps_theta: None [-] corner-angle strain at which a corner fails, fraction of its angle (None: never on its own)
     gamma_N: 0.33 [-] gamma/N of Eq. 7 (regularization paper; the default stands for the tetrahedron's 0.15)
     G_F: 20 [J/m^2] fracture energy (None: Case I)
@@ -59,7 +61,8 @@ import numpy as np
 from ti_swdvib.loading import edge_nodes
 from ti_swdvib.params import Choice, Real, validate
 from ti_swdvib.scene import (
-    Scene, expected_time, loading_params, material_of, material_params, steady_loading)
+    Scene, bar_supports_3d, expected_time, loading_params, material_of, material_params,
+    steady_loading)
 
 _MATERIAL = material_params(E=5.17e9, rho=2700.0, eps_y=5.1e-4, alpha=0.2)
 for _k in ("thickness", "plane"):  # 2D only
@@ -99,24 +102,6 @@ PARAMS = {
 _END_STRAIN = 0.45e-3
 
 
-def supports(bottom, top, X, path):
-    """setup(sim) of a 3D tension prism: bottom nodes held in z; the bottom node nearest
-    to the corner (x_min, y_min) also in x and y, the one nearest to (x_max, y_min) also
-    in y (no rigid translation or rotation, lateral contraction free); top nodes moved
-    in z along ``path``; the group is "top"."""
-    lo, hi = X.min(0), X.max(0)
-    B = X[bottom]
-    anchor = bottom[np.argmin(np.hypot(B[:, 0] - lo[0], B[:, 1] - lo[1]))]
-    roller = bottom[np.argmin(np.hypot(B[:, 0] - hi[0], B[:, 1] - lo[1]))]
-
-    def setup(sim):
-        sim.fix(bottom, "z")
-        sim.fix(anchor, "xy")
-        sim.fix(roller, "y")
-        return {"top": sim.prescribe(top, path, (0.0, 0.0, 1.0), "z")}
-    return setup
-
-
 def build(**params) -> Scene:
     p = validate(PARAMS, params)
     from ti_swdvib.geometry3d import prism_with_flaw
@@ -131,7 +116,7 @@ def build(**params) -> Scene:
     path, c, extra, loading = steady_loading(p, mat, H, omega_1=omega_1)
     X = mesh.points
     bottom, top = edge_nodes(X, "bottom"), edge_nodes(X, "top")
-    setup = supports(bottom, top, X, path)
+    setup = bar_supports_3d(bottom, top, X, path, axis=2)
 
     def measure(sim, g):
         strain = float(sim.displacements[top, 2].mean()) / H

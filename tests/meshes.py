@@ -107,7 +107,10 @@ def load_softening_case(sim, eps_p, alive, rng):
     S.eps_p.from_numpy(eps_p)
     S.alive.from_numpy(alive.astype(np.int32))
     S.u.from_numpy(u)
-    for name in ("kappa", "kappa_f", "w0"):
+    if sim.cell_flow:  # cell plastic flow: its hardening variable and plastic work too
+        soft.update(cell_flow=True, h_p=cal.h_p, gamma_p=rng.uniform(0, 2e-4, m),
+                    w_plastic=rng.uniform(0, 1e-3, m))
+    for name in ("kappa", "kappa_f", "w0") + (("gamma_p", "w_plastic") if sim.cell_flow else ()):
         getattr(S, name).from_numpy(soft[name])
     return alive, soft, u
 

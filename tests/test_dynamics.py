@@ -147,7 +147,9 @@ def test_effects_off_equal_effects_inert(math_mode, request):
         (("angles", "plasticity", "damping"), full, dict(eps_b=math.inf)),      # fracture
         (("angles", "plasticity", "fracture"), full, {}),                       # damping, c = 0
         (("plasticity", "fracture"), ("angles", "plasticity", "fracture"),
-         dict(nu=1 / 3)),                                                       # angles, lambda = 0
+         # the Cauchy-Born calibration: at nu = 1/3 its corners carry nothing (the isotropic
+         # fit gives distorted cells corner stiffness at any nu)
+         dict(nu=1 / 3, calibration="cauchy-born")),                            # angles, lambda = 0
     ]
     if math_mode == "fast":  # the default math: the two effects with their own branches
         cases = cases[:2]

@@ -142,7 +142,12 @@ def test_cell_softening_kernels_equal_numpy_reference(effects, update):
         assert np.array_equal(S.alive.to_numpy(), al_ref)
         assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 1e-12 * np.abs(ep_ref).max()
         assert np.abs(S.released.to_numpy() - rel_ref).max() <= 1e-10 * np.abs(rel_ref).max()
-        for name in ("kappa", "kappa_f", "w0"):
+        names = ("kappa", "kappa_f", "w0")
+        if sim.cell_flow:  # the default with plasticity: the cells yield as a whole
+            names += ("gamma_p", "w_plastic")
+            flowed = st_ref["gamma_p"] > soft["gamma_p"]
+            assert flowed.sum() > 10, flowed.sum()
+        for name in names:
             got, want = getattr(S, name).to_numpy(), st_ref[name]
             assert np.abs(got - want).max() <= 1e-10 * np.abs(want).max(), name
         # every branch is visited: onsets, growth, failures

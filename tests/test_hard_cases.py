@@ -125,7 +125,10 @@ def test_sliver_cells_pulled_to_failure():
     """A column of width dx/200 (aspect ratio 100): the Gershgorin critical dt drops 12x
     (3.15e-8 s vs 3.73e-7 s), stays below the exact 2/omega_max (3.65e-8 s, ratio 0.86), and
     a step 5 % above the exact bound blows up. Pulled at dt = critical_dt to failure
-    (10000 steps, 59 of 504 bonds broken): worst |balance| 0.006 %."""
+    (10000 steps, 59 of 504 bonds broken): worst |balance| 0.006 % with the Cauchy-Born
+    calibration, 1.66 % with the isotropic fit (the default: the right-angled cells of this
+    grid cannot be isotropic with non-negative stiffnesses, and the sliver's fitted
+    corners are stiff)."""
     W, H, n = 0.01, 0.02, 6
     dx = W / n
     xs = np.linspace(0, W, n + 1)
@@ -147,7 +150,7 @@ def test_sliver_cells_pulled_to_failure():
     peak, _, _ = run_to_drop(sim, top, W, chunk=1000, balance=bal)
     assert np.all(np.isfinite(sim.displacements))
     assert peak > 0 and sim.broken_bonds() > 0
-    assert bal.worst < 0.01, bal.worst
+    assert bal.worst < 0.025, bal.worst
     # the bound is needed: just above the exact stable step the same lattice blows up
     probe = Simulation(mesh, ELASTIC, effects=("angles",), dt=sim.critical_dt)
     probe.dt = 1.05 * exact  # bypass the guard on purpose
@@ -182,17 +185,25 @@ def patch_mesh():
     return rectangle(0.05, 0.1, 4e-3)
 
 
+@pytest.mark.parametrize("calibration", ["cauchy-born", "isotropic"])
 @pytest.mark.parametrize("nu,plane", [(1 / 3, "stress"), (0.333, "stress"),
                                       (0.25, "strain"), (0.249, "strain")])
-def test_poisson_ratio_at_and_below_the_plane_limit(patch_mesh, nu, plane):
-    """lambda = 0 at the limit (bonds only). Measured (744-cell gmsh mesh): E within
-    -0.17 %, nu_plane +0.0023 at and just below both limits (nu_plane = 1/3 in both planes
-    at the limit). Note: on the right-triangle grids of tests/meshes.py the lattice is far
+def test_poisson_ratio_at_and_below_the_plane_limit(patch_mesh, nu, plane, calibration):
+    """Cauchy-Born: lambda = 0 at the limit (bonds only). Measured (744-cell gmsh mesh): E
+    within -0.17 %, nu_plane +0.0023 at and just below both limits (nu_plane = 1/3 in both
+    planes at the limit). Isotropic fit: the flatter cells need corners also at the limit
+    (a regular cell would need negative ones, which the fit does not give), E +0.57 %,
+    nu_plane -0.0076 at the limit. Note: on the right-triangle grids of tests/meshes.py the lattice is far
     from isotropic (nu 0.19 vs 1/3, E +19 % at the limit; nu 0.14 vs 0.2 at nu = 0.2), so
     these checks need an unstructured mesh."""
-    mat = Material(E=30e9, nu=nu, plane=plane, eps_y=1.0, eps_b=2.0)
+    mat = Material(E=30e9, nu=nu, plane=plane, eps_y=1.0, eps_b=2.0, calibration=calibration)
     at_limit = nu == Material.nu_limit(plane)
     E, nu_eff, sim = _static_moduli(patch_mesh, mat)
+    if calibration == "isotropic":
+        assert np.all(sim.cal.lam >= 0.0) and np.any(sim.cal.lam > 0.0)
+        assert abs(E / mat.E_plane - 1) < 0.008, E / mat.E_plane - 1
+        assert abs(nu_eff - mat.nu_plane) < 0.01, (nu_eff, mat.nu_plane)
+        return
     if at_limit:
         assert mat.mu3 == 0.0 and np.all(sim.cal.lam == 0.0)
     else:
@@ -346,16 +357,23 @@ def test_compression_to_5_percent_with_fracture_and_inverted_cells():
     assert bal.worst < 0.01, bal.worst
 
 
-def test_inverted_cell_forces_are_minus_energy_gradient():
+@pytest.mark.parametrize("calibration", ["cauchy-born", "isotropic"])
+def test_inverted_cell_forces_are_minus_energy_gradient(calibration):
     """One free triangle, mirrored through an edge (bonds at rest, corners at -2 theta0),
     pushed past that edge, and exactly degenerate: forces finite and = -grad W (central
     differences, rel. 1e-8; measured 4.6e-10 mirrored, 4e-11 inverted and collinear); free
     dynamics from the mirrored state conserve energy to 3e-5 (measured: worst |balance|
     1.35e-5 over 1e4 steps, an oscillation of the leapfrog in a cell far from linear, no
     drift: 1.5e-5 over 3e4). The mirrored cell is metastable (its area never changes sign):
-    the corner energy lambda (2 theta0)^2 / 2 stays trapped by the bonds."""
+    the corner energy lambda (2 theta0)^2 / 2 stays trapped by the bonds. With the isotropic
+    fit (corner stiffnesses 2.1e5, 0, 8.0e4 J/rad^2 here, against 1.13e5 each) the forces
+    are still -grad W, but the mirrored cell is not trapped: within 25 steps its apex passes
+    through the opposite edge, where a corner angle jumps by 2 pi (the energy of an intact
+    cell is discontinuous at zero area), and the energy is not conserved. Intact cells
+    crushed flat are a limitation of the corner angles; the free dynamics are checked for
+    the Cauchy-Born cell only."""
     mesh = Mesh(np.array([[0.0, 0.0], [1e-2, 0.0], [3e-3, 8e-3]]), np.array([[0, 1, 2]]))
-    sim = Simulation(mesh, ELASTIC, effects=("angles",))
+    sim = Simulation(mesh, ELASTIC.replace(calibration=calibration), effects=("angles",))
 
     def stored(u):
         sim.set_displacements(u)
@@ -376,6 +394,8 @@ def test_inverted_cell_forces_are_minus_energy_gradient():
                 um[i, d] -= h
                 fd[i, d] = -(stored(up) - stored(um)) / (2 * h)
         assert np.abs(fd - f).max() < 1e-8 * np.abs(f).max(), (uy, fd, f)
+    if calibration == "isotropic":
+        return
     u = np.zeros((3, 2))
     u[2, 1] = -16e-3
     sim.set_displacements(u)
@@ -469,11 +489,15 @@ def test_crack_runs_from_fine_into_coarse_mesh():
     first = None
     peak = -math.inf
     while True:
-        sim.step(100)
+        sim.step(100 if first is not None else 20)  # finely until the first cell softens
         bal.add(sim)
         s = sim.reaction(top)[1] / W
         peak = max(peak, s)
-        failing = (sim.bond_states()["eps_p"] > P_b).any(axis=1) | (sim.damage() > 0)
+        # a cell past its peak: softening (regularization "cell": its bonds only harden,
+        # so their plastic strain says nothing of failure) or a bond past P_b ("paper")
+        failing = sim.damage() > 0
+        if not sim.cell_softening:
+            failing |= (sim.bond_states()["eps_p"] > P_b).any(axis=1)
         if first is None and np.any(failing):
             first = np.linalg.norm(c[failing][:, None] - mesh.tips[None], axis=2).min(1).max()
         if sim.broken_bonds() > 0 and s < 0.2 * peak:
@@ -644,19 +668,21 @@ def _f32_free_vibration(amp, steps):
 
 def test_f32_free_vibration_1e5_steps():
     """The default suite's f32 run: 1e5 steps of the vibration below at 1 m/s. Measured
-    largest drift 8.6e-6 (4.0e-6 at 0.01 m/s); ~3 s. The cancelling forms of the f32 bug
-    drifted by orders of magnitude more."""
+    largest drift 8.6e-6 with the Cauchy-Born calibration, 3.7e-5 with the isotropic fit
+    (4.0e-6 at 0.01 m/s); ~3 s. The cancelling forms of the f32 bug drifted by orders of
+    magnitude more."""
     drift = _f32_free_vibration(1.0, 100_000)
-    assert drift < 3e-5, drift
+    assert drift < 6e-5, drift
 
 
 @pytest.mark.slow
 def test_f32_long_free_vibration_at_fracture_strains():
     """1e6 f32 steps, 64 cells, vibration strain ~1.6e-3 (1 m/s): measured largest drift
-    |E/E0 - 1| = 9.6e-6 (f64: 5e-8); ~12 s. Before strains and corner changes were taken
-    from displacement differences (physics/forces.py _kinematics) it was 3.2 %."""
+    |E/E0 - 1| = 9.6e-6 with the Cauchy-Born calibration, 3.4e-5 with the isotropic fit
+    (f64: 5e-8); ~12 s. Before strains and corner changes were taken from displacement
+    differences (physics/forces.py _kinematics) it was 3.2 %."""
     drift = _f32_free_vibration(1.0, 1_000_000)
-    assert drift < 3e-5, drift
+    assert drift < 6e-5, drift
 
 
 @pytest.mark.slow

@@ -73,7 +73,7 @@ def test_bonds_only_allocates_no_effect_field_and_steps_as_the_inert_full_set(ma
     bit for bit without fast-math; with it (the default) to round-off, as LLVM may contract
     the two programs differently."""
     mesh = grid(8, 16, 0.01, 0.02, jitter=0.2, seed=3)
-    inert = Material(E=30e9, nu=1 / 3, eps_y=math.inf, eps_b=math.inf)
+    inert = Material(E=30e9, nu=1 / 3, eps_y=math.inf, eps_b=math.inf, calibration="cauchy-born")
     sims = {}
     for name, eff in (("bonds", ()), ("full", ("angles", "plasticity", "fracture"))):
         sim = Simulation(mesh, inert, effects=eff)
@@ -86,7 +86,7 @@ def test_bonds_only_allocates_no_effect_field_and_steps_as_the_inert_full_set(ma
     bonds, full = sims["bonds"], sims["full"]
     for f in ("eps_f", "theta0", "lam"):
         assert not hasattr(bonds.model, f) and hasattr(full.model, f), f
-    assert np.all(full.cal.lam == 0.0)
+    assert np.all(full.cal.lam == 0.0)  # Cauchy-Born at nu = 1/3: the corners carry nothing
     a, b = bonds.displacements, full.displacements
     assert np.abs(a).max() > 1e-6  # it moved (2000 steps at 2 m/s)
     if math_mode == "exact":

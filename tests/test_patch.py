@@ -37,13 +37,18 @@ def effective_moduli(mesh, mat, strain=1e-4):
     return stress / strain, -lateral / strain
 
 
+@pytest.mark.parametrize("calibration", ["isotropic", "cauchy-born"])
 @pytest.mark.parametrize("plane", ["stress", "strain"])
 @pytest.mark.parametrize("nu", [0.0, 0.1, 0.2, 0.25])
-def test_patch_E_and_nu(mesh, nu, plane):
-    """Measured (744-cell gmsh mesh): E within -0.17 % (plane strain, nu 0.25) to +0.10 %,
-    nu_plane within +0.0024 (plane strain, nu 0.25; 1e-4 at nu = 0)."""
-    mat = Material(E=30e9, nu=nu, plane=plane, eps_y=1.0, eps_b=2.0)
+def test_patch_E_and_nu(mesh, nu, plane, calibration):
+    """Measured (744-cell gmsh mesh), Cauchy-Born: E within -0.17 % (plane strain, nu 0.25)
+    to +0.10 %, nu_plane within +0.0024 (plane strain, nu 0.25; 1e-4 at nu = 0). Isotropic
+    fit: E within 0.04 % and nu_plane 0.0006 up to nu_plane 0.25; at the plane-strain limit
+    (nu 0.25, nu_plane 1/3, where regular cells would need negative corners) E +0.57 %,
+    nu_plane -0.0076."""
+    mat = Material(E=30e9, nu=nu, plane=plane, eps_y=1.0, eps_b=2.0, calibration=calibration)
     E, nu_eff = effective_moduli(mesh, mat)
     print(f"plane {plane} nu {nu}: E err {E / mat.E_plane - 1:+.4f}, nu {nu_eff:.4f} vs {mat.nu_plane:.4f}")
-    assert abs(E / mat.E_plane - 1) < 0.003
-    assert abs(nu_eff - mat.nu_plane) < 0.004
+    limit = calibration == "isotropic" and mat.nu_plane > 0.3
+    assert abs(E / mat.E_plane - 1) < (0.008 if limit else 0.003)
+    assert abs(nu_eff - mat.nu_plane) < (0.01 if limit else 0.004)

@@ -39,7 +39,7 @@ def test_equivalent_lattice_has_a_bond_and_an_angle_per_cell_edge_and_corner():
     assert lat.bond_coeffs.shape == (1, 2) and lat.angle_coeffs.shape == (1, 2)
     assert lat.bond_coeffs[0] == pytest.approx([0.5 * sim.cal.k[0, 0], sim.cal.l0[0, 0]],
                                                rel=1e-12)
-    assert lat.angle_coeffs[0] == pytest.approx([0.5 * sim.cal.lam[0], 60.0], rel=1e-12)
+    assert lat.angle_coeffs[0] == pytest.approx([0.5 * np.ravel(sim.cal.lam)[0], 60.0], rel=1e-12)
     # the angle's middle atom is the corner, its ends the corner's two bond partners
     c = sim.cells[0]
     assert lat.angles[0].tolist() == [c[1], c[0], c[2]]

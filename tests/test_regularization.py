@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ti_swdvib import InputError, Material, load_scene, reference as ref
-from ti_swdvib.material import calibrate, uniaxial_response, uniaxial_strength
+from ti_swdvib.material import calibrate, uniaxial_peak, uniaxial_response, uniaxial_strength
 from ti_swdvib.simulation import Simulation
 
 ROCK = dict(E=5.17e9, nu=0.2, rho=2700.0, eps_y=5.1e-4, eps_b=8.67e-4, alpha=0.2, G_F=20.0)
@@ -43,7 +43,17 @@ def test_calibration_constants_and_crack_band_limit():
     pts = np.array([[0.0, 0.0], [1e-3, 0.0], [0.5e-3, 0.9e-3]])
     cal = calibrate(m, pts, np.array([[0, 1, 2]]))
     assert cal.cell_softening and math.isinf(cal.eps_b) and np.isinf(cal.eps_f).all()
-    assert cal.kappa0 == m.eps_b and cal.f_t == pytest.approx(m.strength, rel=1e-12)
+    assert cal.f_t == pytest.approx(m.strength, rel=1e-12)
+    # cell flow (the default): yield at eps_y, linear hardening to f_t at the bond law's
+    # peak strain, softening from the total equivalent strain there
+    f_t, eps_pk = uniaxial_peak(m)
+    s0 = f_t / m.E
+    assert cal.cell_flow and cal.eps_y == m.eps_y
+    assert cal.h_p == pytest.approx((s0 - m.eps_y) / (eps_pk - s0), rel=1e-12)
+    assert cal.kappa0 == pytest.approx(cal.c_tr * (eps_pk - m.nu * s0) + cal.c_1 * eps_pk,
+                                       rel=1e-12)
+    bond = calibrate(m.replace(plastic_flow="bond"), pts, np.array([[0, 1, 2]]))
+    assert not bond.cell_flow and bond.kappa0 == m.eps_b
     assert cal.s0 == pytest.approx(m.strength / m.E, rel=1e-12)
     assert cal.band == pytest.approx(2 * 20.0 / m.strength, rel=1e-12)
     # the width limit 2 G_F E / f_t^2 (a cell wider than that would snap back)
@@ -98,7 +108,9 @@ def test_one_cell_softens_once_dissipates_its_energy_and_matches_the_reference()
     alive = np.array([ref.ALL_ALIVE])
     soft = {"kappa": np.zeros(1), "kappa_f": np.zeros(1), "w0": np.zeros(1),
             "kappa0": cal.kappa0, "s0": cal.s0, "band": cal.band, "c_tr": cal.c_tr,
-            "c_1": cal.c_1}
+            "c_1": cal.c_1, "cell_flow": cal.cell_flow, "h_p": cal.h_p,
+            "gamma_p": np.zeros(1), "w_plastic": np.zeros(1)}
+    assert cal.cell_flow and sim.cell_flow  # the default: the cell yields as a whole
     released = 0.0
     for i, e in enumerate(strains):
         x = (pts + np.stack([e * pts[:, 0], -0.2 * e * pts[:, 1]], 1))[None]
@@ -117,7 +129,7 @@ def test_one_cell_softens_once_dissipates_its_energy_and_matches_the_reference()
     # stiffness along x is not E, which the softening law assumes) and then falls
     pull = -got[:, 0]
     i_peak = int(np.argmax(pull))
-    assert cal.kappa0 <= strains[i_peak] < 1.15 * cal.kappa0
+    assert cal.kappa0 <= strains[i_peak] < 1.25 * cal.kappa0  # measured 1.175 (isotropic fit)
     kf = sim.state.kappa_f.to_numpy()[0]
     mid = int(np.searchsorted(strains, 0.5 * (cal.kappa0 + kf)))
     assert 0.4 * pull[i_peak] < pull[mid] < 0.7 * pull[i_peak]
@@ -136,7 +148,7 @@ def test_cell_softening_energy_balance_and_bulk_strength_pins():
     strength) pinned as measured, every run's energy balance below 0.3 %, and the paper's
     regularisation one parameter away (it climbs with refinement)."""
     peaks = {}
-    for h in (4e-3, 3e-3):
+    for h in (4e-3, 3e-3, 2e-3):
         run = load_scene("uniaxial_tension", h=h, strain_max=1.2e-3, quiet=True, **ROCK)
         run.run(progress=False)
         s = run.summary()
@@ -144,14 +156,17 @@ def test_cell_softening_energy_balance_and_bulk_strength_pins():
         assert s["energy_balance_error"] < 7e-3  # measured 5.3e-3, in the first loading steps
         assert run.sim.cell_softening
     f_t = Material(**ROCK).strength
-    # measured (fast-math f64, so relative 1e-5, not the last bits): 0.83-0.86 f_t: the
-    # most strained cells of the lattice start softening first (docs/physics.md)
-    assert peaks[4e-3] == pytest.approx(2.989212e6, rel=1e-5)
-    assert peaks[3e-3] == pytest.approx(3.090072e6, rel=1e-5)
-    assert all(0.8 * f_t < p < f_t for p in peaks.values())
+    # measured (fast-math f64, so relative 1e-5, not the last bits): 0.970 and 0.972 f_t
+    # with the isotropic fit and cell flow (Cauchy-Born and bond flow: 2.989212 and
+    # 3.090072 MPa, 0.83 and 0.86 f_t; the isotropic fit with bond flow 0.87 and 0.86): the
+    # cells that strain most (the fit's misfits) start to soften first (docs/physics.md)
+    assert peaks[4e-3] == pytest.approx(3.492578e6, rel=1e-5)
+    assert peaks[3e-3] == pytest.approx(3.500458e6, rel=1e-5)
+    assert peaks[2e-3] == pytest.approx(3.544306e6, rel=1e-5)  # 0.984 f_t
+    assert all(0.96 * f_t < p < f_t for p in peaks.values())
 
 
-@pytest.mark.parametrize("reg, peak", [("cell", 1.632028e6), ("paper", 2.575924e6)])
+@pytest.mark.parametrize("reg, peak", [("cell", 1.682983e6), ("paper", 2.575924e6)])
 def test_rock_tension_peak_pinned_for_both_regularizations(reg, peak):
     """The test mesh of rock_tension (dip 90), pinned as measured for both regularizations.
     With the history sampling of the engine before the cell regularization existed, the

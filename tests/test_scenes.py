@@ -104,7 +104,8 @@ def test_three_point_bending_case2_coarse():
     assert "post-peak drop" in reason
     assert s["ligament_cells_over_crack_band_limit"] == 0
     assert s["deflection_at_peak"] > 0
-    assert s["peak_load"] == pytest.approx(132935.0, rel=1e-5)  # measured, regularization cell
+    # measured, regularization cell (132935 N with the Cauchy-Born calibration and bond flow)
+    assert s["peak_load"] == pytest.approx(127955.6, rel=1e-5)
     assert set(("load", "deflection")) <= set(run.history)
 
 

@@ -533,12 +533,17 @@ _CALIBRATION_2D = {
     "nofrac-11": "a0b09d51fc245f5dc4970b263dd8d86ffc7f61a134e78fb9b8672a0e04929dc1",
 }
 _MATERIALS_2D = {
-    "cell_GF": dict(E=5.17e9, nu=0.2, eps_y=5.1e-4, eps_b=8.67e-4, G_F=20.0),
-    "cell_caseI": dict(E=30e9, nu=0.1, eps_y=1e-3, eps_b=2e-3),
-    "cell_ft_strain": dict(E=30e9, nu=0.25, plane="strain", G_F=40.0, f_t=3e6, thickness=0.02),
+    # the calibration and bond law of that time: Cauchy-Born, bond flow (regularization
+    # "cell" now defaults to the isotropic fit and cell flow, tests/test_isotropic.py)
+    "cell_GF": dict(E=5.17e9, nu=0.2, eps_y=5.1e-4, eps_b=8.67e-4, G_F=20.0,
+                    calibration="cauchy-born", plastic_flow="bond"),
+    "cell_caseI": dict(E=30e9, nu=0.1, eps_y=1e-3, eps_b=2e-3, calibration="cauchy-born",
+                       plastic_flow="bond"),
+    "cell_ft_strain": dict(E=30e9, nu=0.25, plane="strain", G_F=40.0, f_t=3e6, thickness=0.02,
+                           calibration="cauchy-born", plastic_flow="bond"),
     "paper_GF": dict(E=40e9, nu=0.2, rho=2400, thickness=0.01, G_F=45.0, regularization="paper"),
     "paper_caseI": dict(E=40e9, nu=0.0, regularization="paper"),
-    "nofrac": dict(E=40e9, nu=1 / 3, eps_b=math.inf),
+    "nofrac": dict(E=40e9, nu=1 / 3, eps_b=math.inf, calibration="cauchy-born"),
 }
 _FIELDS_2D = ("l0", "k", "eps_f", "theta0", "lam", "area", "node_mass", "eps_y", "eps_b", "alpha",
               "eps_theta", "snapback_cells", "crack_band_limit", "regularization", "kappa0", "s0",

@@ -200,7 +200,7 @@ def time_reference(mesh, material, effects, min_time: float = 1.0) -> float:
 
     eff = Effects.of(effects)
     cal = calibrate(material, np.asarray(mesh.points), np.asarray(mesh.cells), eff.plasticity,
-                    eff.fracture)
+                    eff.fracture, angles=eff.angles)
     law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, eff.plasticity, eff.fracture)
     model = ref.ReferenceModel(mesh.points, mesh.cells, cal, law, eff.angles)
     n, total, steps = 1, 0.0, 0

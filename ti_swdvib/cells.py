@@ -17,6 +17,8 @@ class CellType:
     corner_nodes  (I, J, K) of each corner: the angle at I between edges I->J and I->K
     corner_bonds  the bonds (I-J, K-I) of each corner
     export_name   meshio's name for the cell (VTU / XDMF output)
+    per_corner_stiffness  one corner stiffness lambda per corner (NL = NC: the triangle's
+                  isotropic fit) or one per cell (NL = 1: the tetrahedron's calibration)
     """
 
     name: str
@@ -25,6 +27,12 @@ class CellType:
     corner_nodes: tuple
     corner_bonds: tuple
     export_name: str
+    per_corner_stiffness: bool = False
+
+    @property
+    def NL(self) -> int:
+        """Corner stiffnesses per cell (the width of the ``lam`` field)."""
+        return self.NC if self.per_corner_stiffness else 1
 
     @property
     def NV(self) -> int:
@@ -81,6 +89,7 @@ TRIANGLE = CellType(
     corner_nodes=((0, 1, 2), (1, 2, 0), (2, 0, 1)),
     corner_bonds=((0, 2), (1, 0), (2, 1)),
     export_name="triangle",
+    per_corner_stiffness=True,
 )
 
 

@@ -78,6 +78,12 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--cells", type=int, nargs="+", default=None,
                    help="speed: mesh sizes [cells] (default 10k 100k 1M; --quick 10k)")
     b.add_argument("--precision", nargs="+", default=["f64", "f32"], choices=("f64", "f32"))
+    b.add_argument("--regularization", nargs="+", default=["cell", "paper"],
+                   choices=("cell", "paper"),
+                   help="accuracy: the regularizations to run (default both)")
+    b.add_argument("--keep", default=None, metavar="CSV",
+                   help="accuracy: report the rows of the other regularizations from this "
+                        "earlier accuracy.csv with the new ones")
     from .sweep import add_parser as add_sweep_parser
     add_sweep_parser(sub)
     rs = sub.add_parser("resume", help="continue a run from its last checkpoint")
@@ -295,7 +301,8 @@ def main(argv=None) -> int:
                             sizes=tuple(args.cells) if args.cells else None,
                             precisions=tuple(args.precision))
             else:
-                bench.accuracy(out, quick=args.quick)
+                bench.accuracy(out, quick=args.quick, regularizations=args.regularization,
+                               keep=args.keep)
             print(f"results in {out}")
             return 0
         ap.print_help()

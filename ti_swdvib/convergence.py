@@ -26,6 +26,8 @@ import warnings
 
 import numpy as np
 
+from .errors import InputError
+
 #: (h, h_tip) [m] of the rock_tension refinement sequence
 LEVELS = ((4e-3, 1.5e-3), (3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4), (1e-3, 3.5e-4))
 TIP_LEVELS = (7e-4, 5e-4, 3.5e-4)          # at h = 2 mm
@@ -176,13 +178,31 @@ def _analyse(rows):
     return out
 
 
-def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]:
+def _read_rows(path):
+    import csv
+    with open(path) as f:
+        return [{k: _typed(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+
+
+def accuracy(out: str, quick: bool = False, progress: bool = True,
+             regularizations=REGULARIZATIONS, keep: str | None = None) -> list[dict]:
     """Run the refinement sequences and the knobs; writes accuracy.csv, accuracy.png and
-    REPORT.md into ``out``. Returns the rows."""
+    REPORT.md into ``out``. Returns the rows. ``regularizations``: the ones to run; ``keep``:
+    an earlier accuracy.csv whose rows of the other regularizations are reported with the
+    new ones (a law changed, the other's figures still stand)."""
+    regs = tuple(regularizations)
+    bad = [r for r in regs if r not in REGULARIZATIONS] or ([] if regs else ["none"])
+    if bad:
+        raise InputError("regularization", f"must be among {', '.join(REGULARIZATIONS)} "
+                         f"(got {', '.join(map(str, bad))})")
+    kept = []
+    if keep is not None:
+        if not os.path.isfile(keep):
+            raise InputError("keep", f"no such accuracy.csv: {keep}")
+        kept = [r for r in _read_rows(keep) if r.get("regularization") not in regs]
     os.makedirs(out, exist_ok=True)
     levels = QUICK_LEVELS if quick else LEVELS
     dips = (90.0,) if quick else (45.0, 90.0)
-    regs = REGULARIZATIONS
     plan = []
     for reg in regs:
         for dip in dips:
@@ -191,7 +211,7 @@ def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]
             plan += [("rock", reg, 90.0, 2e-3, t, "h_tip") for t in TIP_LEVELS]
         plan += [("bulk", reg, h) for h in ((8e-3, 6e-3, 4e-3) if quick else BULK_LEVELS)]
         plan += [("bend", reg, t) for t in ((1.5e-3, 1e-3) if quick else BEND_TIPS)]
-    if not quick:
+    if not quick and "cell" in regs:
         d = levels[2]
         plan += [("knob", "cell", 90.0, d, dict(strain_rate=r), "f64", None, f"rate {r}")
                  for r in (0.4, 0.05)]
@@ -216,7 +236,7 @@ def accuracy(out: str, quick: bool = False, progress: bool = True) -> list[dict]
                   f"h {r.get('h', float('nan')) * 1e3:.2f} h_tip "
                   f"{r.get('h_tip', float('nan')) * 1e3:.2f} mm: peak {r['peak']:.5g}, "
                   f"{r['wall_s']:.1f} s", flush=True)
-    return write_reports(out, rows, levels, quick)
+    return write_reports(out, kept + rows, levels, quick)
 
 
 def _typed(v):
@@ -231,9 +251,7 @@ def _typed(v):
 def rewrite(out: str) -> list[dict]:
     """Rewrite sequences.csv, accuracy.png and REPORT.md from ``out``/accuracy.csv (a
     finished run), e.g. after changing the convergence tolerance."""
-    import csv
-    with open(os.path.join(out, "accuracy.csv")) as f:
-        rows = [{k: _typed(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+    rows = _read_rows(os.path.join(out, "accuracy.csv"))
     hs = sorted({r["h"] for r in rows if r["case"] == "rock_tension" and r["sequence"] == "h"},
                 reverse=True)
     quick = min(hs) > 2e-3

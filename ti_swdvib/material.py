@@ -22,6 +22,10 @@ GAMMA_N_TETRA = 0.15
 #: crack band applied per cell; mesh-objective strength) or "paper" (Eq. 7 per bond, as
 #: printed; the strength then depends on the cell size, docs/physics.md)
 REGULARIZATIONS = ("cell", "paper")
+#: how a triangle's bond and corner stiffnesses are set (docs/physics.md)
+CALIBRATIONS = ("isotropic", "cauchy-born")
+#: what yields: the cell as a whole (one plastic strain tensor) or each bond on its own
+PLASTIC_FLOWS = ("cell", "bond")
 #: bond directions of the orientation average in uniaxial_response
 _N_DIRECTIONS = 720
 
@@ -64,6 +68,20 @@ class Material:
               eps_y, eps_b and alpha give (``strength``). Given, eps_y and eps_b are both
               scaled (their ratio and alpha kept) so that ``strength`` equals f_t, at any
               cell size. Needs regularization "cell".
+    calibration  how each triangle's bond and corner stiffnesses are set: "isotropic" (one
+              stiffness per bond and per corner, fitted so the cell's elastic response is
+              isotropic, ``ti_swdvib.isotropic``: under a uniform load all cells strain
+              alike, so no cell reaches the peak early) or "cauchy-born" (Eq. 6 of the
+              paper: one formula for the bonds and one lambda per cell, isotropic only on
+              average over cells). None (default): isotropic with regularization "cell",
+              cauchy-born with "paper", so the paper's model stays as printed. Tetrahedra
+              use the Cauchy-Born calibration with the mesh-measured relaxation.
+    plastic_flow  "cell": a triangle yields as a whole (Rankine with linear hardening on
+              one plastic strain tensor per cell, its bonds and corners acting about it,
+              ``physics/flow.py``), with its yield at eps_y and its hardening set so that the
+              homogeneous uniaxial peak (f_t at its strain) is the bond law's; "bond": each
+              bond yields on its own (the paper's bond law). None (default): cell with
+              regularization "cell", bond with "paper". Tetrahedra: bond.
     """
 
     E: float
@@ -79,6 +97,8 @@ class Material:
     gamma_N: float = GAMMA_N_TRIANGLE
     regularization: str = "cell"
     f_t: float | None = None
+    calibration: str | None = None
+    plastic_flow: str | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -121,6 +141,15 @@ class Material:
         if self.regularization not in REGULARIZATIONS:
             raise InputError("regularization", f"must be one of {', '.join(REGULARIZATIONS)} "
                              f"(got {self.regularization!r})")
+        if self.calibration is not None and self.calibration not in CALIBRATIONS:
+            raise InputError("calibration", f"must be one of {', '.join(CALIBRATIONS)} or None "
+                             f"(got {self.calibration!r})")
+        if self.plastic_flow is not None and self.plastic_flow not in PLASTIC_FLOWS:
+            raise InputError("plastic_flow", f"must be one of {', '.join(PLASTIC_FLOWS)} or "
+                             f"None (got {self.plastic_flow!r})")
+        if self.plastic_flow == "cell" and self.regularization != "cell":
+            raise InputError("plastic_flow", "cell needs regularization 'cell' (the cell "
+                             "softens as a whole after it yields as a whole)")
         if self.f_t is not None:
             set_("f_t", _number("f_t", self.f_t))
             if self.f_t <= 0:
@@ -138,6 +167,22 @@ class Material:
             if abs(scale - 1.0) > 1e-12:
                 set_("eps_y", self.eps_y * scale)
                 set_("eps_b", self.eps_b * scale)
+
+    @property
+    def stiffness_fit(self) -> str:
+        """The calibration of the triangles' stiffnesses this material uses ("isotropic" or
+        "cauchy-born"; ``calibration`` None picks it from the regularization)."""
+        if self.calibration is not None:
+            return self.calibration
+        return "isotropic" if self.regularization == "cell" else "cauchy-born"
+
+    @property
+    def flow(self) -> str:
+        """What yields ("cell" or "bond"; ``plastic_flow`` None picks it from the
+        regularization)."""
+        if self.plastic_flow is not None:
+            return self.plastic_flow
+        return "cell" if self.regularization == "cell" else "bond"
 
     # -- elastic constants --------------------------------------------------------------
     @staticmethod
@@ -238,6 +283,23 @@ def _cell_constants(m: Material, plasticity: bool):
     f_t = uniaxial_strength(m.replace(eps_y=eps_y, eps_b=eps_b, f_t=None))
     band = 0.0 if m.G_F is None else 2.0 * m.G_F / f_t
     return eps_y, eps_b, f_t, band, f_t / m.E_plane
+
+
+def _cell_flow_constants(m: Material, s0: float, c_tr: float, c_1: float) -> dict:
+    """The Calibration fields of cell flow (physics/flow.py) for the bond law of m (eps_y,
+    eps_b scaled): the cell yields where the homogeneous bond lattice does (axial strain
+    eps_y, stress E' eps_y) and hardens linearly to the same peak, f_t = E' s0 at the same
+    axial strain eps_pk. In uniaxial tension the flow is axial only, so the peak's plastic
+    strain is gamma_pk = eps_pk - s0, the hardening h_p = (s0 - eps_y) / gamma_pk (in strain
+    units: the yield function is kappa_e - eps_y - h_p gamma), and the onset of softening
+    is at the total equivalent strain c_tr (eps_pk - nu' s0) + c_1 eps_pk."""
+    _, eps_pk = uniaxial_peak(m)
+    gamma_pk = eps_pk - s0
+    if not gamma_pk > 1e-12 * s0 or m.eps_y >= s0:  # no hardening before the peak
+        return dict(cell_flow=True, h_p=0.0, kappa0=float(s0), eps_y=float(s0))
+    h_p = (s0 - m.eps_y) / gamma_pk
+    kappa0 = c_tr * (eps_pk - m.nu_plane * s0) + c_1 * eps_pk
+    return dict(cell_flow=True, h_p=float(h_p), kappa0=float(kappa0))
 
 
 def _paper_limit(m: Material, eps_hat: float) -> float:
@@ -607,14 +669,21 @@ def onset_coefficients(material: Material, dim: int = 2):
 
 
 def uniaxial_strength(material: Material, plasticity: bool = True, dim: int = 2) -> float:
-    """Stress [Pa] of the homogeneous uniaxial response when the onset's equivalent strain
-    (``onset_coefficients``) reaches eps_b: where regularization "cell" starts to soften
-    (inf without a peak). The axial strain at that point is found by secant iterations
+    """Stress [Pa] of the homogeneous uniaxial response at the onset of softening
+    (``uniaxial_peak``)."""
+    return uniaxial_peak(material, plasticity, dim)[0]
+
+
+def uniaxial_peak(material: Material, plasticity: bool = True, dim: int = 2):
+    """(stress [Pa], axial strain [-]) of the homogeneous uniaxial response of the bond law
+    when the onset's equivalent strain (``onset_coefficients``) reaches eps_b: where
+    regularization "cell" starts to soften (inf without a peak). The axial strain is found
+    by secant iterations
     (the equivalent strain is the axial strain up to the plastic change of the lateral
     contraction)."""
     m = material
     if math.isinf(m.eps_b):
-        return math.inf
+        return math.inf, math.inf
     c_tr, c_1 = onset_coefficients(m, dim)
 
     def residual(exx):
@@ -631,7 +700,7 @@ def uniaxial_strength(material: Material, plasticity: bool = True, dim: int = 2)
         f1, s1 = residual(x1)
         if abs(f1) <= 1e-14 * m.eps_b:
             break
-    return float(s1)
+    return float(s1), float(x1)
 
 
 @dataclass
@@ -677,6 +746,9 @@ class Calibration:
     c_1: float = 1.0
     bulk_factor: float = 1.0
     shear_factor: float = 1.0
+    #: cell plastic flow (physics/flow.py): the cell yields at eps_y and hardens by h_p [-]
+    cell_flow: bool = False
+    h_p: float = 0.0
 
     @property
     def cell_softening(self) -> bool:
@@ -708,10 +780,14 @@ def cell_geometry(points: np.ndarray, cells: np.ndarray):
 
 def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
               plasticity: bool = True, fracture: bool = True,
-              strict: bool = False, relaxation: str = "mesh") -> Calibration:
+              strict: bool = False, relaxation: str = "mesh", angles: bool = True) -> Calibration:
     """Calibrate every cell from its own geometry (docs/physics.md, 2D Cauchy-Born).
 
-    k_edge = 4 K2 V t / (3 l0^2), lambda = 2 mu3 V t / sum sin^2(theta0); with fracture,
+    Calibration "isotropic" (``Material.stiffness_fit``): per-bond k and per-corner lambda
+    (m, 3) fitted so each cell's elastic response is isotropic (``ti_swdvib.isotropic``);
+    "cauchy-born": k_edge = 4 K2 V t / (3 l0^2), lambda = 2 mu3 V t / sum sin^2(theta0)
+    per cell (m,); without ``angles`` (the corners compiled out) the bonds alone cannot be
+    isotropic and take the Cauchy-Born k. With fracture,
     the cell softening constants (regularization "cell") or eps_f of Eq. (7) per bond
     ("paper"). Cells too large to dissipate G_F on a softening branch (the crack-band limit)
     get eps_f = eps_b (brittle) and are reported with a warning; ``strict`` makes that an
@@ -732,9 +808,15 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
     if np.any(area <= 0):
         raise InputError("mesh", "cells must be counter-clockwise with positive area")
     t = m.thickness
-    k = 4.0 * m.K2 * (area * t)[:, None] / (3.0 * l0 ** 2)
-    s2 = (np.sin(theta0) ** 2).sum(axis=1)
-    lam = 2.0 * m.mu3 * area * t / s2
+    if m.stiffness_fit == "isotropic" and angles:
+        from .isotropic import calibrated
+        w, _, _ = calibrated(points[cells][:, :, :2], area, m.K2, m.mu)
+        k = w[:, :3] * (area * t)[:, None] / l0 ** 2
+        lam = w[:, 3:] * (area * t)[:, None]  # per corner (m, 3)
+    else:
+        k = 4.0 * m.K2 * (area * t)[:, None] / (3.0 * l0 ** 2)
+        s2 = (np.sin(theta0) ** 2).sum(axis=1)
+        lam = 2.0 * m.mu3 * area * t / s2
     node_mass = np.zeros(len(points))
     np.add.at(node_mass, cells.ravel(), np.repeat(m.rho * area * t / 3.0, 3))
     failure = _failure(m, l0, k, plasticity, fracture, strict, dim=2,
@@ -766,6 +848,9 @@ def _failure(m: Material, l0, k, plasticity, fracture, strict, dim, size, t, lar
         c_tr, c_1 = onset_coefficients(m, dim)
         soft = dict(regularization="cell", kappa0=float(eps_b), s0=s0,
                     band=float(band), f_t=float(f_t), c_tr=c_tr, c_1=c_1)
+        if plasticity and dim == 2 and m.flow == "cell":
+            soft.update(_cell_flow_constants(m.replace(eps_y=eps_y, eps_b=eps_b, f_t=None),
+                                             s0, c_tr, c_1))
         if m.G_F is not None:
             # a cell wider across the crack than the limit would snap back: it fails at the
             # peak (kappa_f = kappa0) and dissipates less than G_F
@@ -809,6 +894,7 @@ def _failure(m: Material, l0, k, plasticity, fracture, strict, dim, size, t, lar
             warnings.warn(msg, stacklevel=stacklevel)
             eps_f = np.where(bad, eps_b, eps_f)
     eps_theta = math.inf if (m.eps_theta is None or not fracture) else m.eps_theta
+    eps_y = soft.pop("eps_y", eps_y)  # cell flow without hardening yields at the peak
     return dict(eps_f=eps_f, eps_y=float(eps_y), eps_b=float(eps_b), alpha=float(alpha),
                 eps_theta=float(eps_theta), snapback_cells=snap, crack_band_limit=float(lim),
                 **soft)

@@ -113,7 +113,8 @@ class Lattice:
         bond_type, bond_coeffs = _types(np.c_[0.5 * cal.k.ravel(), cal.l0.ravel()])
         angles = np.stack([np.roll(cells, -1, axis=1), cells, np.roll(cells, -2, axis=1)],
                           -1).reshape(-1, 3)
-        lam = np.repeat(np.asarray(cal.lam, np.float64), 3)
+        lam = np.asarray(cal.lam, np.float64)
+        lam = lam.ravel() if lam.ndim == 2 else np.repeat(lam, 3)  # per corner or per cell
         angle_type, angle_coeffs = _types(np.c_[0.5 * lam, np.degrees(cal.theta0.ravel())])
         return cls(np.asarray(points, np.float64), atom_type, masses[:, 0], bonds,
                    bond_type, bond_coeffs, angles, angle_type, angle_coeffs, len(cells))

@@ -135,6 +135,68 @@ def equivalent_strain(X, x, c_tr, c_1):
     return c_tr * tr + c_1 * w[:, -1], v[:, :, -1]
 
 
+def green_strain(X, x):
+    """Green strain (m,dim,dim) of cells with reference nodes X and current nodes x."""
+    dim = X.shape[-1]
+    Dm = np.stack([X[:, q] - X[:, 0] for q in range(1, dim + 1)], -1)  # reference edges
+    Du = np.stack([x[:, q] - X[:, q] - (x[:, 0] - X[:, 0]) for q in range(1, dim + 1)], -1)
+    H = Du @ np.linalg.inv(Dm)
+    return 0.5 * (H + np.swapaxes(H, 1, 2) + np.swapaxes(H, 1, 2) @ H)
+
+
+def plastic_tensor(X, eps_p):
+    """Plastic strain tensors (m,2,2) of triangles (reference nodes X (m,3,2)) whose bonds
+    have the plastic strains eps_p (m,3): d_e . P . d_e / |d_e|^2 = eps_p_e."""
+    rows = []
+    for i, j in _cell(X).bond_nodes:
+        d = X[:, j] - X[:, i]
+        rows.append(np.stack([d[:, 0] ** 2, d[:, 1] ** 2, 2 * d[:, 0] * d[:, 1]], -1)
+                    / (d ** 2).sum(-1)[:, None])
+    p = np.linalg.solve(np.stack(rows, 1), np.asarray(eps_p, float)[..., None])[..., 0]
+    return np.stack([np.stack([p[:, 0], p[:, 2]], -1), np.stack([p[:, 2], p[:, 1]], -1)], 1)
+
+
+def plastic_angles(X, P):
+    """Angle changes (m,3) [rad] the strain tensors P (m,2,2) give the corners of triangles
+    X: the rotation (d x P d) / |d|^2 of the edge I->K less that of I->J."""
+    def rot(d):
+        Pd = np.einsum("mab,mb->ma", P, d)
+        return (d[:, 0] * Pd[:, 1] - d[:, 1] * Pd[:, 0]) / (d ** 2).sum(-1)
+    return np.stack([rot(X[:, K] - X[:, I]) - rot(X[:, J] - X[:, I])
+                     for I, J, K in _cell(X).corner_nodes], 1)
+
+
+def cell_flow(X, x, l0, k, eps_p, gamma, alive, theta0, lam, eps_y, h_p, c_tr, c_1,
+              angles=True):
+    """One step of cell plastic flow (physics/flow.py) of triangles: (eps_p (m,3) the bonds'
+    plastic strains after it, gamma (m,), dgamma (m,), the work it dissipated (m,) [J]).
+    Rankine on the elastic Green strain with linear hardening, flow dgamma n n."""
+    P = plastic_tensor(X, eps_p)
+    w, v = np.linalg.eigh(green_strain(X, x) - P)
+    kap = c_tr * (w[:, 0] + w[:, 1]) + c_1 * w[:, 1]
+    n = v[:, :, 1]
+    dg = np.maximum(kap - (eps_y + h_p * gamma), 0.0) / (c_tr + c_1 + h_p)
+    cell = _cell(x)
+    s, S = np.zeros(len(x)), np.zeros(len(x))
+    pn = np.zeros_like(eps_p)
+    for e, (i, j) in enumerate(cell.bond_nodes):
+        d = X[:, j] - X[:, i]
+        pn[:, e] = (d * n).sum(-1) ** 2 / (d ** 2).sum(-1)
+        eps = np.sqrt(((x[:, j] - x[:, i]) ** 2).sum(-1)) / l0[:, e] - 1.0
+        kl2 = k[:, e] * l0[:, e] ** 2
+        s += kl2 * (eps - eps_p[:, e]) * pn[:, e]
+        S += kl2 * pn[:, e] ** 2
+    if angles:
+        nn = n[:, :, None] * n[:, None, :]
+        gn = plastic_angles(X, nn)
+        dth = _wrap(cell_angles(x) - theta0 - plastic_angles(X, P))
+        for c in range(cell.NC):
+            on = alive & (1 << (cell.NB + c)) != 0
+            s += np.where(on, _lam(lam, c) * dth[:, c] * gn[:, c], 0.0)
+            S += np.where(on, _lam(lam, c) * gn[:, c] ** 2, 0.0)
+    return eps_p + dg[:, None] * pn, gamma + dg, dg, dg * (s - 0.5 * dg * S)
+
+
 def cell_width(X, n):
     """Width [m] of cells (reference nodes X (m,NV,dim)) along unit directions n (m,dim)."""
     p = np.einsum("mad,md->ma", X - X[:, :1], n)
@@ -197,12 +259,14 @@ def _lam(lam, c):
     return lam if np.ndim(lam) == 1 else lam[:, c]
 
 
-def _corners(x, f, alive, theta0, lam, eps_theta, check, scale=1.0):
+def _corners(x, f, alive, theta0, lam, eps_theta, check, scale=1.0, limit0=None):
     """Add the corner forces of cells at x (m,NV,dim) into f, each torque scaled by ``scale``
     (1 - D of cell softening); with ``check`` a corner fails for good once a bond of its
-    is broken or |dtheta| > eps_theta theta0. Returns (alive, released energy [J], the
+    is broken or |dtheta| > eps_theta limit0 (limit0: the reference angles, theta0 unless
+    the corners act about shifted angles). Returns (alive, released energy [J], the
     unscaled energy of the corners still acting [J])."""
     cell = _cell(x)
+    limit0 = theta0 if limit0 is None else limit0
     released = np.zeros(x.shape[0])
     w = np.zeros(x.shape[0])
     for c, (I, J, K) in enumerate(cell.corner_nodes):
@@ -216,7 +280,7 @@ def _corners(x, f, alive, theta0, lam, eps_theta, check, scale=1.0):
         if check:
             b1, b2 = cell.corner_bonds[c]
             bonds_ok = ((alive >> b1) & 1 == 1) & ((alive >> b2) & 1 == 1)
-            dies = on & ~(bonds_ok & (np.abs(dth) <= eps_theta * theta0[:, c]))
+            dies = on & ~(bonds_ok & (np.abs(dth) <= eps_theta * limit0[:, c]))
             released += np.where(dies, 0.5 * scale * lc * dth ** 2, 0.0)
             alive = np.where(dies, alive & ~bit, alive)
             on = on & ~dies
@@ -267,7 +331,9 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
     """cell_forces for regularization "cell" (physics/softening.py, forces.py).
 
     X (m,NV,dim) reference node positions [m]; soft a dict with the cell state arrays
-    kappa, kappa_f, w0 (m,) and the constants kappa0, s0, band, c_tr, c_1; x_prev
+    kappa, kappa_f, w0 (m,) and the constants kappa0, s0, band, c_tr, c_1 (with cell flow
+    also cell_flow True, h_p and the states gamma_p, w_plastic (m,); law.eps_y the yield
+    strain); x_prev
     (m,NV,dim) the node positions of the previous step (None: x), whose energy starts the
     trapezoid of a cell that starts to soften. Returns forces (m,NV,dim) [N], eps_p,
     alive, released (m,) [J] and the updated state dict.
@@ -300,6 +366,19 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
     om = np.where(frozen, softening_factor(kap, kappa_f, k0, s0), 1.0)
     om_old = np.where(frozen, softening_factor(kap_old, kappa_f, k0, s0), 1.0)
     hard = BondLaw(law.eps_y, math.inf, law.alpha, law.plasticity, fracture=False)
+    flow = bool(soft.get("cell_flow", False))
+    th0 = theta0
+    if flow:
+        gam, wpl = (np.asarray(soft[k], float).copy() for k in ("gamma_p", "w_plastic"))
+        if update:
+            ep_n, g_n, dg, wp = cell_flow(X, x, l0, k, eps_p, gam, alive, theta0, lam,
+                                          law.eps_y, soft["h_p"], soft["c_tr"], soft["c_1"],
+                                          angles)
+            go = live & ~frozen & (dg > 0.0)
+            eps_p = np.where(go[:, None], ep_n, eps_p)
+            gam, wpl = np.where(go, g_n, gam), wpl + np.where(go, wp, 0.0)
+        # the corners act about the angle changes of the plastic strain
+        th0 = theta0 + plastic_angles(X, plastic_tensor(X, eps_p))
     f = np.zeros((m, cell.NV, cell.dim))
     w_now = np.zeros(m)
     failed = alive & bonds == 0
@@ -310,6 +389,8 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
         a_e = (alive >> e) & 1 == 1
         g_u, ep_u, a_u = bond_update(eps, eps_p[:, e], a_e, math.inf, hard, update)
         el = eps - eps_p[:, e]
+        if flow:  # elastic about the cell's plastic strain
+            g_u, ep_u, a_u = el, eps_p[:, e], a_e
         # between the intact response and closure by om (failed: closure only)
         c, C = closure(el, k0)
         o = np.where(failed, 0.0, om)
@@ -324,13 +405,14 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
         f[:, i] += F
     released = np.zeros(m)
     if angles:
-        alive, released, w_corners = _corners(x, f, alive, theta0, lam, eps_theta, update, om)
+        alive, released, w_corners = _corners(x, f, alive, th0, lam, eps_theta, update, om,
+                                              limit0=theta0)
         w_now += np.where(frozen, w_corners, 0.0)
     state = {"kappa": kappa, "kappa_f": kappa_f, "w0": w0}
     if update:
         w_first = w_now
         if x_prev is not None:
-            w_first = cell_energy(x_prev, l0, k, eps_p, alive_in & cell.all_alive, theta0,
+            w_first = cell_energy(x_prev, l0, k, eps_p, alive_in & cell.all_alive, th0,
                                   lam, angles, above_closure=k0)
         w_prev = np.where(alive_in & cell.softening_bit != 0, w0, w_first)
         step = frozen & grew
@@ -338,6 +420,8 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
         alive = np.where(step & (om <= 0.0), 0, alive)
         state = {"kappa": np.where(step, kap, kappa), "kappa_f": kappa_f,
                  "w0": np.where(frozen, w_now, w0)}
+    if flow:
+        state.update(gamma_p=gam, w_plastic=wpl)
     return f, eps_p, alive, released, state
 
 

@@ -187,6 +187,29 @@ def uniaxial_supports(bottom, top, X, path):
     return setup
 
 
+def bar_supports_3d(bottom, top, X, path, axis: int):
+    """setup(sim) of a 3D bar pulled along ``axis`` (1: y, 2: z): the bottom nodes held
+    along it; of the bottom nodes, the one nearest the corner (min, min) of the two other
+    axes also held in both, the one nearest (max, min) in the second (no rigid translation
+    or rotation, lateral contraction free); the top nodes moved along the axis by
+    ``path``; the group is "top"."""
+    import numpy as np
+    a0, a1 = (a for a in range(3) if a != axis)
+    names = "xyz"
+    lo, hi = X.min(0), X.max(0)
+    B = X[bottom]
+    anchor = bottom[np.argmin(np.hypot(B[:, a0] - lo[a0], B[:, a1] - lo[a1]))]
+    roller = bottom[np.argmin(np.hypot(B[:, a0] - hi[a0], B[:, a1] - lo[a1]))]
+    direction = tuple(1.0 if a == axis else 0.0 for a in range(3))
+
+    def setup(sim):
+        sim.fix(bottom, names[axis])
+        sim.fix(anchor, names[a0] + names[a1])
+        sim.fix(roller, names[a1])
+        return {"top": sim.prescribe(top, path, direction, names[axis])}
+    return setup
+
+
 def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float = 0.2,
                     thickness: float = 1.0, regularization: str = "cell") -> dict:
     """PARAMS rows of the material (E, nu, rho, thickness, plane, eps_y, alpha, f_t,
@@ -208,6 +231,15 @@ def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float 
         "regularization": (regularization, "-", "cell: a cell softens as a whole past its "
                            "peak, crack band per cell (mesh-objective strength); paper: Eq. 7 "
                            "per bond as printed", Choice(*REGULARIZATIONS)),
+        "calibration": (None, "-", "isotropic: each cell's bond and corner stiffnesses fitted "
+                        "so it responds isotropically (cells strain alike under a uniform "
+                        "load); cauchy-born: Eq. 6 of the paper; None: isotropic with "
+                        "regularization cell, cauchy-born with paper",
+                        Choice("isotropic", "cauchy-born", none=True)),
+        "plastic_flow": (None, "-", "cell: a cell yields as a whole (one plastic strain tensor, "
+                         "cells yield alike under a uniform load); bond: each bond on its own "
+                         "(the paper's law); None: cell with regularization cell, bond with "
+                         "paper", Choice("cell", "bond", none=True)),
         "eps_theta": (None, "-", "corner-angle strain at which a corner loses its stiffness, "
                       "as a fraction of its reference angle (None: never on its own)",
                       Real(0.0, None, open_lo=True, none=True)),
@@ -218,7 +250,8 @@ def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float 
 
 #: the Material fields a scene's PARAMS may set
 _MATERIAL_KEYS = ("E", "nu", "rho", "thickness", "plane", "eps_y", "eps_b", "alpha", "G_F",
-                  "f_t", "regularization", "eps_theta", "gamma_N")
+                  "f_t", "regularization", "calibration", "plastic_flow", "eps_theta",
+                  "gamma_N")
 
 
 def material_of(p: dict, **given):

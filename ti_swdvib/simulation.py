@@ -68,7 +68,8 @@ class Simulation:
         cal_points = self.points.astype(np.float32).astype(np.float64) if precision == "f32" \
             else self.points
         self.cal = calibrate(material, cal_points, self.cells, self.effects.plasticity,
-                             self.effects.fracture, strict=strict_crack_band)
+                             self.effects.fracture, strict=strict_crack_band,
+                             angles=self.effects.angles)
         self.critical_dt = critical_dt(self.points, self.cells, self.cal, self.effects.angles)
         if dt is None:
             if not (0 < dt_safety <= 1):
@@ -90,8 +91,10 @@ class Simulation:
         # fields and compiled passes from the process's pool (compiled once per effect set,
         # precision and cell type; reused by later simulations whatever their mesh)
         n, m = len(self.points), len(self.cells)
+        self.cell_flow = self.cell_softening and self.effects.plasticity and \
+            self.cal.cell_flow and self.cell.dim == 2
         self._lease = pool.acquire(self.cell, n, m, self.effects, self.cell_softening,
-                                   precision, self.real, assembly)
+                                   precision, self.real, assembly, self.cell_flow)
         slot = self._lease.slot
         sizes = counts(self.cell, n, m)
         slot.model.load(self.points, self.cells, self.cal, incidence, self.real, sizes)

@@ -25,7 +25,7 @@ def finite(x):
     return np.minimum(x, NEVER) if isinstance(x, np.ndarray) else min(float(x), NEVER)
 
 
-CELL_CONSTANTS = ("dim", "NV", "NB", "NC", "bond_nodes", "corner_nodes", "corner_bonds",
+CELL_CONSTANTS = ("dim", "NV", "NB", "NC", "NL", "bond_nodes", "corner_nodes", "corner_bonds",
                   "all_alive", "softening_bit")
 
 
@@ -79,6 +79,7 @@ class Model(FieldSet):
     def __init__(self, cell, capacity: dict, real, effects):
         super().__init__(capacity)
         d, NV, NB, NC = cell.dim, cell.NV, cell.NB, cell.NC
+        self.NL = cell.NL
         self.add("n_nodes", ti.i32, "one")              # nodes of the mesh loaded
         self.add("n_cells", ti.i32, "one")              # cells of the mesh loaded
         self.add("X", real, "node", d)                  # reference position [m]
@@ -91,7 +92,8 @@ class Model(FieldSet):
             self.add("eps_f", real, "cell", NB)         # bond failure strain [-]
         if effects.angles:
             self.add("theta0", real, "cell", NC)        # corner reference angle [rad]
-            self.add("lam", real, "cell")               # corner stiffness [J/rad^2]
+            # corner stiffness [J/rad^2]: per corner (NL = NC) or per cell (NL = 1)
+            self.add("lam", real, "cell", cell.NL if cell.NL > 1 else None)
         self.add("node_offsets", ti.i32, "offset")      # CSR of cell corners at each node
         self.add("node_entries", ti.i32, "entry")
         # boundary masks: per node and component FREE or PRESCRIBED; a prescribed component
@@ -117,7 +119,10 @@ class Model(FieldSet):
             v.eps_f.from_numpy(finite(cal.eps_f).astype(npr))
         if "theta0" in self.fields:
             v.theta0.from_numpy(cal.theta0.astype(npr))
-            v.lam.from_numpy(cal.lam.astype(npr))
+            lam = np.asarray(cal.lam)
+            if self.NL > 1 and lam.ndim == 1:  # a calibration per cell, fields per corner
+                lam = np.repeat(lam[:, None], self.NL, axis=1)
+            v.lam.from_numpy(lam.astype(npr))
         offsets, entries = incidence
         v.node_offsets.from_numpy(offsets.astype(np.int32))
         v.node_entries.from_numpy(np.asarray(entries, np.int32))
@@ -133,7 +138,8 @@ class State(FieldSet):
     #: fields a checkpoint holds, in order (plus kappa, kappa_f, w0 with cell softening)
     CHECKPOINT_FIELDS = ("u", "v", "f", "eps_p", "alive", "cell_f", "released", "w_ext", "w_damp")
 
-    def __init__(self, cell, capacity: dict, real, cell_softening: bool = False):
+    def __init__(self, cell, capacity: dict, real, cell_softening: bool = False,
+                 cell_flow: bool = False):
         super().__init__(capacity)
         d, NB = cell.dim, cell.NB
         self.add("u", real, "node", d)                  # displacement [m]
@@ -156,6 +162,11 @@ class State(FieldSet):
             # dissipation of a step is the mean of its two ends times the growth of D
             self.add("w0", real, "cell")
             self.checkpoint_fields += ("kappa", "kappa_f", "w0")
+        if cell_softening and cell_flow:
+            # cell plastic flow (physics/flow.py): its hardening variable and plastic work
+            self.add("gamma_p", real, "cell")           # [-]
+            self.add("w_plastic", ti.f64, "cell")       # [J]
+            self.checkpoint_fields += ("gamma_p", "w_plastic")
         self.finalize()
         self.all_alive = cell.all_alive
 

@@ -11,14 +11,15 @@ from ..state import PRESCRIBED, FieldSet, bind_fields, finite
 from .angle import (corner_angle_3d, corner_delta, corner_delta_3d, corner_forces,
                     corner_forces_3d, edge_rotation, wrap_angle)
 from .bond import bond_dissipation, bond_update
-from .softening import (closure, equivalent_strain, equivalent_strain_3d, softening_factor,
-                        width_across)
+from .flow import along, return_map, rotation, tensor_of
+from .softening import (closure, equivalent_strain, equivalent_strain_3d, green_strain,
+                        softening_factor, width_across)
 
 
 #: the material constants the passes read at run time (ForcePass.law), so one compiled
 #: pass serves every material and time step of its effect set
 LAW = ("eps_y", "eps_b", "alpha", "eps_theta", "kappa0", "s0", "band", "c_tr", "c_1",
-       "delta", "dt")
+       "delta", "h_p", "dt")
 
 
 @ti.data_oriented
@@ -27,7 +28,8 @@ class ForcePass:
     plasticity, fracture, cell softening), a precision and a cell type; the mesh (Model,
     State at a capacity) and the material constants (``set_law``) are data."""
 
-    def __init__(self, cell, model, state, effects, cell_softening, real, assembly="gather"):
+    def __init__(self, cell, model, state, effects, cell_softening, real, assembly="gather",
+                 cell_flow=False):
         if assembly not in ("gather", "atomic"):
             raise ValueError("assembly must be 'gather' or 'atomic'")
         self.model, self.state = model, state
@@ -41,6 +43,10 @@ class ForcePass:
         # the paper's regularisation each bond softens to its own eps_f (Eq. 7)
         self.cell_softening = self.fracture and bool(cell_softening)
         self.bond_softening = self.fracture and not self.cell_softening
+        # cell plastic flow (physics/flow.py): the cell yields as a whole, its bonds and
+        # corners act about the plastic strain tensor; triangles with cell softening only
+        self.cell_flow = self.cell_softening and self.plasticity and bool(cell_flow) and \
+            self.dim == 2
         self.atomic = assembly == "atomic"
         self.params = FieldSet({"law": len(LAW)})
         self.law = self.params.add("law", real, "law")
@@ -56,6 +62,8 @@ class ForcePass:
                           # the strain over which a cracked bond's compression stiffness
                           # comes back
                           delta=float(law.kappa0))
+        if self.cell_flow:
+            values.update(h_p=float(law.h_p))
         for i, name in enumerate(LAW):
             self.law[i] = values.get(name, 0.0)
 
@@ -64,6 +72,14 @@ class ForcePass:
         """The material constant ``name`` of LAW (dt: the time step, to find a cell's
         previous configuration u - dt v at its onset)."""
         return self.law[ti.static(LAW.index(name))]
+
+    @ti.func
+    def _corner_stiffness(self, lam, ci: ti.template()):
+        """lambda [J/rad^2] of corner ci from the cell's lam: per corner or per cell (NL)."""
+        if ti.static(self.NL > 1):
+            return lam[ci]
+        else:
+            return lam
 
     @ti.func
     def _bond_state(self, c):
@@ -144,6 +160,55 @@ class ForcePass:
         return x, l, eps, dth, Xr, ur
 
     @ti.func
+    def _plastic_parts(self, Xr, P00, P11, P01):
+        """Cell flow: the plastic angle change (NC) [rad] the plastic strain tensor P gives
+        each corner (the rotation of its edge I->K less that of I->J)."""
+        dthp = ti.Vector.zero(self.real, self.NC)
+        for ci in ti.static(range(self.NC)):
+            I, J, K = ti.static(self.corner_nodes[ci])
+            dthp[ci] = rotation(Xr[K, :] - Xr[I, :], P00, P11, P01) - \
+                rotation(Xr[J, :] - Xr[I, :], P00, P11, P01)
+        return dthp
+
+    @ti.func
+    def _flow(self, c, alive, Xr, ur, eps, dths, ep):
+        """Cell flow of cell c this step: (bond plastic strains (NB), hardening variable,
+        dgamma, dissipated work [J]). The work is dgamma (s - dgamma S / 2), s the force of
+        the cell's bonds and corners conjugate to the flow n n before it and S its stiffness
+        (s falls linearly with dgamma, so the trapezoid is exact)."""
+        E00, E11, E01 = green_strain(Xr, ur)
+        P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
+        gam = self.gamma_p[c]
+        Q00, Q11, Q01, dg, n = return_map(E00, E11, E01, P00, P11, P01, gam, self._c("eps_y"),
+                                          self._c("h_p"), self._c("c_tr"), self._c("c_1"))
+        out = ep
+        work = 0.0 * dg
+        if dg > 0.0:
+            k, l0 = self.k[c], self.l0[c]
+            nn0, nn1, nn01 = n[0] * n[0], n[1] * n[1], n[0] * n[1]
+            s = 0.0 * dg
+            S = 0.0 * dg
+            for e in ti.static(range(self.NB)):
+                i, j = ti.static(self.bond_nodes[e])
+                d = Xr[j, :] - Xr[i, :]
+                pn = along(d, nn0, nn1, nn01)
+                kl2 = k[e] * l0[e] * l0[e]
+                s += kl2 * (eps[e] - ep[e]) * pn
+                S += kl2 * pn * pn
+                out[e] = ep[e] + dg * pn
+            if ti.static(self.angles):
+                lam = self.lam[c]
+                dthp = self._plastic_parts(Xr, P00, P11, P01)
+                gn = self._plastic_parts(Xr, nn0, nn1, nn01)
+                for ci in ti.static(range(self.NC)):
+                    if alive & ti.static(1 << (self.NB + ci)) != 0:
+                        lc = self._corner_stiffness(lam, ci)
+                        s += lc * (dths[ci] - dthp[ci]) * gn[ci]
+                        S += lc * gn[ci] * gn[ci]
+            work = dg * (s - 0.5 * dg * S)
+        return out, gam + dg, dg, work
+
+    @ti.func
     def _softening(self, c, alive, Xr, ur, update: ti.template()):
         """Cell softening state of cell c: (1 - D now, 1 - D before this pass, kappa,
         whether kappa grew, alive with the softening bit). Past kappa0 for the first time
@@ -204,7 +269,7 @@ class ForcePass:
             lam = self.lam[c]
             for ci in ti.static(range(self.NC)):
                 if alive & ti.static(1 << (self.NB + ci)) != 0:
-                    w += 0.5 * lam * dth[ci] * dth[ci]
+                    w += 0.5 * self._corner_stiffness(lam, ci) * dth[ci] * dth[ci]
         return w
 
     @ti.func
@@ -231,6 +296,23 @@ class ForcePass:
             om, om_old, kap, grew, alive = self._softening(c, alive, Xr, ur, update)
             frozen = (alive & ti.static(self.softening_bit)) != 0
             failed = (alive & ti.static((1 << self.NB) - 1)) == 0
+        # cell flow: the cell yields as a whole until it starts to soften (then its plastic
+        # strains freeze, as its bonds' do without cell flow); its corners act about the
+        # angle changes its plastic strain gives them
+        dthp = ti.Vector.zero(self.real, self.NC)
+        if ti.static(self.cell_flow):
+            if ti.static(update):
+                if not (frozen or failed):
+                    ep_new, gam, dg, wp = self._flow(c, alive, Xr, ur, eps, dths, ep)
+                    if dg > 0.0:
+                        ep = ep_new
+                        plastic_step = True
+                        self.gamma_p[c] = gam
+                        self.w_plastic[c] += ti.cast(wp, ti.f64)
+            if ti.static(self.angles):
+                P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
+                dthp = self._plastic_parts(Xr, P00, P11, P01)
+                dths = dths - dthp
         inv_l = ti.Vector.zero(self.real, self.NB)
         for e in ti.static(range(self.NB)):
             i, j = ti.static(self.bond_nodes[e])
@@ -248,9 +330,12 @@ class ForcePass:
                         o = 0.0 * om
                     g = o * el + (1.0 - o) * c_
                 else:
-                    g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self._c("eps_y"),
-                                              self._c("eps_b"), self._c("alpha"), self.plasticity,
-                                              False, update)
+                    if ti.static(self.cell_flow):
+                        g = eps[e] - ep[e]  # about the plastic strain of the cell's flow
+                    else:
+                        g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self._c("eps_y"),
+                                                  self._c("eps_b"), self._c("alpha"),
+                                                  self.plasticity, False, update)
             else:
                 g, ep_e, al = bond_update(eps[e], ep[e], al, ef[e], self._c("eps_y"),
                                           self._c("eps_b"), self._c("alpha"), self.plasticity,
@@ -276,6 +361,7 @@ class ForcePass:
                 a = x[J, :] - x[I, :]
                 b = x[K, :] - x[I, :]
                 dth = dths[ci]
+                lc = self._corner_stiffness(lam, ci)
                 bit = ti.static(1 << (self.NB + ci))
                 on = (alive & bit) != 0
                 if ti.static(self.fracture and update):
@@ -284,12 +370,12 @@ class ForcePass:
                             ti.abs(dth) <= self._c("eps_theta") * th0[ci]
                         if not ok:
                             if ti.static(self.cell_softening):
-                                released += 0.5 * om * lam * dth * dth
+                                released += 0.5 * om * lc * dth * dth
                             else:
-                                released += 0.5 * lam * dth * dth
+                                released += 0.5 * lc * dth * dth
                             alive &= ~bit
                             on = False
-                torque = lam * dth
+                torque = lc * dth
                 if ti.static(self.cell_softening):
                     torque *= om
                 if not on:
@@ -314,7 +400,8 @@ class ForcePass:
                         w_prev = self.w0[c]
                     else:  # the onset: from the last step's configuration and eps_p
                         xp, lp, eps_prev, dth_prev, Xp, up = self._kinematics(c, nid, True)
-                        w_prev = self._softened_energy(c, eps_prev, dth_prev, ep, alive_in)
+                        w_prev = self._softened_energy(c, eps_prev, dth_prev - dthp, ep,
+                                                       alive_in)
                     self.kappa[c] = kap
                     released += 0.5 * (w_prev + w0) * (om_old - om)
                     if om <= 0.0:
@@ -386,6 +473,9 @@ class ForcePass:
             l0, k = self.l0[c], self.k[c]
             ef, ep = self._bond_state(c)
             alive = self.alive[c]
+            if ti.static(self.cell_flow and self.angles):
+                P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
+                dth = dth - self._plastic_parts(Xr, P00, P11, P01)
             om = ti.f64(1.0)
             failed = False
             if ti.static(self.cell_softening):
@@ -407,15 +497,17 @@ class ForcePass:
                         stored += kl2 * (om * 0.5 * el * el + (1.0 - om) * C)
                 elif al:
                     stored += 0.5 * kl2 * el * el
-                if ti.static(self.plasticity or self.fracture):
+                if ti.static((self.plasticity or self.fracture) and not self.cell_flow):
                     p, fr = bond_dissipation(ep[e], al, ef[e], self._c("eps_y"), self._c("eps_b"),
                                              self._c("alpha"), self.bond_softening)
                     plastic += kl2 * ti.cast(p, ti.f64)
                     frac += kl2 * ti.cast(fr, ti.f64)
+            if ti.static(self.cell_flow):
+                plastic = self.w_plastic[c]
             if ti.static(self.angles):
-                lam = ti.cast(self.lam[c], ti.f64)
+                lam = self.lam[c]
                 for ci in ti.static(range(self.NC)):
                     if alive & ti.static(1 << (self.NB + ci)) != 0:
                         d = ti.cast(dth[ci], ti.f64)
-                        stored += om * 0.5 * lam * d * d
+                        stored += om * 0.5 * ti.cast(self._corner_stiffness(lam, ci), ti.f64) * d * d
             self.cell_energy[c] = ti.Vector([stored, plastic, frac])

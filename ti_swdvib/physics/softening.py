@@ -11,6 +11,45 @@ import taichi as ti
 
 
 @ti.func
+def green_strain(Xr, ur):
+    """Green strain (E00, E11, E01) [-] of a triangle from its reference positions and
+    displacements relative to node 0 (rows 1, 2 of NV x 2 matrices): E = (H + H^T +
+    H^T H) / 2 with H = grad u = [du1 du2] [X1 X2]^-1 (zero under rigid rotations)."""
+    a0, a1 = Xr[1, 0], Xr[1, 1]
+    b0, b1 = Xr[2, 0], Xr[2, 1]
+    inv_det = 1.0 / (a0 * b1 - a1 * b0)
+    p0, p1 = ur[1, 0], ur[1, 1]
+    q0, q1 = ur[2, 0], ur[2, 1]
+    H00 = (p0 * b1 - q0 * a1) * inv_det
+    H10 = (p1 * b1 - q1 * a1) * inv_det
+    H01 = (q0 * a0 - p0 * b0) * inv_det
+    H11 = (q1 * a0 - p1 * b0) * inv_det
+    return (H00 + 0.5 * (H00 * H00 + H10 * H10), H11 + 0.5 * (H01 * H01 + H11 * H11),
+            0.5 * (H01 + H10 + H00 * H01 + H10 * H11))
+
+
+@ti.func
+def rankine(E00, E11, E01, c_tr, c_1):
+    """c_tr tr(E) + c_1 E1 [-] of a symmetric 2 x 2 strain and the unit eigenvector of E1
+    (the largest principal stress of its isotropic elastic response, over E')."""
+    half = 0.5 * (E00 - E11)
+    r = ti.sqrt(half * half + E01 * E01)
+    tr = E00 + E11
+    E1 = 0.5 * tr + r
+    kappa = c_tr * tr + c_1 * E1
+    # eigenvector of E1: the larger of (E1 - E11, E01) and (E01, E1 - E00)
+    v = ti.Vector([E1 - E11, E01])
+    w = ti.Vector([E01, E1 - E00])
+    if w.norm_sqr() > v.norm_sqr():
+        v = w
+    n = ti.Vector([1.0 + 0.0 * E00, 0.0 * E00])
+    nn = v.norm_sqr()
+    if nn > 0.0:
+        n = v / ti.sqrt(nn)
+    return kappa, n
+
+
+@ti.func
 def equivalent_strain(Xr, ur, c_tr, c_1):
     """Equivalent strain of a triangle's softening onset [-] and its principal direction in
     the reference configuration (unit 2-vector): the largest principal stress of the
@@ -23,34 +62,8 @@ def equivalent_strain(Xr, ur, c_tr, c_1):
     keeps the relative precision of the displacements): E = (H + H^T + H^T H) / 2, zero
     under rigid rotations.
     """
-    a0, a1 = Xr[1, 0], Xr[1, 1]
-    b0, b1 = Xr[2, 0], Xr[2, 1]
-    inv_det = 1.0 / (a0 * b1 - a1 * b0)
-    p0, p1 = ur[1, 0], ur[1, 1]
-    q0, q1 = ur[2, 0], ur[2, 1]
-    # H = [du1 du2] [X1 X2]^-1
-    H00 = (p0 * b1 - q0 * a1) * inv_det
-    H10 = (p1 * b1 - q1 * a1) * inv_det
-    H01 = (q0 * a0 - p0 * b0) * inv_det
-    H11 = (q1 * a0 - p1 * b0) * inv_det
-    E00 = H00 + 0.5 * (H00 * H00 + H10 * H10)
-    E11 = H11 + 0.5 * (H01 * H01 + H11 * H11)
-    E01 = 0.5 * (H01 + H10 + H00 * H01 + H10 * H11)
-    half = 0.5 * (E00 - E11)
-    r = ti.sqrt(half * half + E01 * E01)
-    tr = E00 + E11
-    E1 = 0.5 * tr + r
-    kappa = c_tr * tr + c_1 * E1
-    # eigenvector of E1: the larger of (E1 - E11, E01) and (E01, E1 - E00)
-    v = ti.Vector([E1 - E11, E01])
-    w = ti.Vector([E01, E1 - E00])
-    if w.norm_sqr() > v.norm_sqr():
-        v = w
-    n = ti.Vector([1.0 + 0.0 * a0, 0.0 * a0])
-    nn = v.norm_sqr()
-    if nn > 0.0:
-        n = v / ti.sqrt(nn)
-    return kappa, n
+    E00, E11, E01 = green_strain(Xr, ur)
+    return rankine(E00, E11, E01, c_tr, c_1)
 
 
 @ti.func
