@@ -13,23 +13,19 @@ unlike each other and the most yielded ones reach the peak first.
 """
 import taichi as ti
 
-from .softening import rankine
 
 
 @ti.func
-def return_map(E00, E11, E01, P00, P11, P01, gam, eps_y, h_p, c_tr, c_1):
-    """One return-mapping step: (P00, P11, P01, dgamma, n) after the flow of a cell at Green
-    strain E with plastic strain P and hardening variable gam [-]. The flow along n n lowers
-    the yield function by dgamma (c_tr + c_1 + h_p), so the step is exact."""
-    k, n = rankine(E00 - P00, E11 - P11, E01 - P01, c_tr, c_1)
-    f = k - (eps_y + h_p * gam)
+def yield_step(kappa_e, gam, eps_y, h_p, c_tr, c_1):
+    """dgamma [-] of one return-mapping step of a cell whose elastic strain has the
+    equivalent strain kappa_e (``softening.rankine`` of E - P) and hardening variable gam:
+    the flow dgamma n n lowers the yield function kappa_e - eps_y - h_p gam by
+    dgamma (c_tr + c_1 + h_p), so the step is exact; 0 inside the yield surface."""
+    f = kappa_e - (eps_y + h_p * gam)
     dg = 0.0 * f
     if f > 0.0:
         dg = f / (c_tr + c_1 + h_p)
-        P00 += dg * n[0] * n[0]
-        P11 += dg * n[1] * n[1]
-        P01 += dg * n[0] * n[1]
-    return P00, P11, P01, dg, n
+    return dg
 
 
 @ti.func

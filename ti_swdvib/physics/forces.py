@@ -11,9 +11,9 @@ from ..state import PRESCRIBED, FieldSet, bind_fields, finite
 from .angle import (corner_angle_3d, corner_delta, corner_delta_3d, corner_forces,
                     corner_forces_3d, edge_rotation, wrap_angle)
 from .bond import bond_dissipation, bond_update
-from .flow import along, return_map, rotation, tensor_of
+from .flow import along, rotation, tensor_of, yield_step
 from .softening import (closure, equivalent_strain, equivalent_strain_3d, green_strain,
-                        softening_factor, width_across)
+                        rankine, softening_factor, width_across)
 
 
 #: the material constants the passes read at run time (ForcePass.law), so one compiled
@@ -171,20 +171,26 @@ class ForcePass:
         return dthp
 
     @ti.func
-    def _flow(self, c, alive, Xr, ur, eps, dths, ep):
+    def _flow(self, c, alive, Xr, ur, eps, dths, ep, yielded, k_total, n_total):
         """Cell flow of cell c this step: (bond plastic strains (NB), hardening variable,
-        dgamma, dissipated work [J]). The work is dgamma (s - dgamma S / 2), s the force of
-        the cell's bonds and corners conjugate to the flow n n before it and S its stiffness
-        (s falls linearly with dgamma, so the trapezoid is exact)."""
-        E00, E11, E01 = green_strain(Xr, ur)
-        P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
+        dgamma, dissipated work [J]). A cell that has not yielded has Ee = E: its equivalent
+        strain is the softening's (k_total, n_total), so only yielded cells recover their
+        plastic tensor. The work is dgamma (s - dgamma S / 2), s the force of the cell's
+        bonds and corners conjugate to the flow n n before it and S its stiffness (s falls
+        linearly with dgamma, so the trapezoid is exact)."""
+        k, n = k_total, n_total
+        P00, P11, P01 = 0.0 * k, 0.0 * k, 0.0 * k
+        if yielded:
+            E00, E11, E01 = green_strain(Xr, ur)
+            P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
+            k, n = rankine(E00 - P00, E11 - P11, E01 - P01, self._c("c_tr"), self._c("c_1"))
         gam = self.gamma_p[c]
-        Q00, Q11, Q01, dg, n = return_map(E00, E11, E01, P00, P11, P01, gam, self._c("eps_y"),
-                                          self._c("h_p"), self._c("c_tr"), self._c("c_1"))
+        dg = yield_step(k, gam, self._c("eps_y"), self._c("h_p"), self._c("c_tr"),
+                        self._c("c_1"))
         out = ep
         work = 0.0 * dg
         if dg > 0.0:
-            k, l0 = self.k[c], self.l0[c]
+            k_, l0 = self.k[c], self.l0[c]
             nn0, nn1, nn01 = n[0] * n[0], n[1] * n[1], n[0] * n[1]
             s = 0.0 * dg
             S = 0.0 * dg
@@ -192,7 +198,7 @@ class ForcePass:
                 i, j = ti.static(self.bond_nodes[e])
                 d = Xr[j, :] - Xr[i, :]
                 pn = along(d, nn0, nn1, nn01)
-                kl2 = k[e] * l0[e] * l0[e]
+                kl2 = k_[e] * l0[e] * l0[e]
                 s += kl2 * (eps[e] - ep[e]) * pn
                 S += kl2 * pn * pn
                 out[e] = ep[e] + dg * pn
@@ -211,13 +217,15 @@ class ForcePass:
     @ti.func
     def _softening(self, c, alive, Xr, ur, update: ti.template()):
         """Cell softening state of cell c: (1 - D now, 1 - D before this pass, kappa,
-        whether kappa grew, alive with the softening bit). Past kappa0 for the first time
+        whether kappa grew, alive with the softening bit, and with ``update`` the
+        equivalent strain now and its principal direction). Past kappa0 for the first time
         the cell's kappa_f is fixed from its width across the principal direction."""
         om = 1.0 + 0.0 * self.l0[c][0]
         om_old = om
         kap_old = 0.0 * om
         kap = kap_old
         grew = False
+        k_now, n = 0.0 * om, ti.Vector.zero(self.real, self.dim)
         soft_bit = ti.static(self.softening_bit)
         if alive & ti.static(self.all_alive & ((1 << self.NB) - 1)) != 0:  # bonds left
             softening = (alive & soft_bit) != 0
@@ -240,7 +248,7 @@ class ForcePass:
                 kf = self.kappa_f[c]
                 om = softening_factor(kap, kf, self._c("kappa0"), self._c("s0"))
                 om_old = softening_factor(kap_old, kf, self._c("kappa0"), self._c("s0"))
-        return om, om_old, kap, grew, alive
+        return om, om_old, kap, grew, alive, k_now, n
 
     @ti.func
     def _equivalent_strain(self, Xr, ur):
@@ -292,8 +300,9 @@ class ForcePass:
         om, om_old, kap, grew = one, one, 0.0 * one, False
         frozen = False
         failed = False
+        k_now, n_now = 0.0 * one, ti.Vector.zero(self.real, self.dim)
         if ti.static(self.cell_softening):
-            om, om_old, kap, grew, alive = self._softening(c, alive, Xr, ur, update)
+            om, om_old, kap, grew, alive, k_now, n_now = self._softening(c, alive, Xr, ur, update)
             frozen = (alive & ti.static(self.softening_bit)) != 0
             failed = (alive & ti.static((1 << self.NB) - 1)) == 0
         # cell flow: the cell yields as a whole until it starts to soften (then its plastic
@@ -301,18 +310,23 @@ class ForcePass:
         # angle changes its plastic strain gives them
         dthp = ti.Vector.zero(self.real, self.NC)
         if ti.static(self.cell_flow):
+            # most cells of a run never yield: their plastic strains are zero
+            yielded = ep[0] != 0.0 or ep[1] != 0.0 or ep[2] != 0.0
             if ti.static(update):
                 if not (frozen or failed):
-                    ep_new, gam, dg, wp = self._flow(c, alive, Xr, ur, eps, dths, ep)
+                    ep_new, gam, dg, wp = self._flow(c, alive, Xr, ur, eps, dths, ep, yielded,
+                                                     k_now, n_now)
                     if dg > 0.0:
                         ep = ep_new
+                        yielded = True
                         plastic_step = True
                         self.gamma_p[c] = gam
                         self.w_plastic[c] += ti.cast(wp, ti.f64)
             if ti.static(self.angles):
-                P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
-                dthp = self._plastic_parts(Xr, P00, P11, P01)
-                dths = dths - dthp
+                if yielded:
+                    P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
+                    dthp = self._plastic_parts(Xr, P00, P11, P01)
+                    dths = dths - dthp
         inv_l = ti.Vector.zero(self.real, self.NB)
         for e in ti.static(range(self.NB)):
             i, j = ti.static(self.bond_nodes[e])
@@ -479,7 +493,7 @@ class ForcePass:
             om = ti.f64(1.0)
             failed = False
             if ti.static(self.cell_softening):
-                o, o_old, kap, grew, alive = self._softening(c, alive, Xr, ur, False)
+                o, o_old, kap, grew, alive, k_, n_ = self._softening(c, alive, Xr, ur, False)
                 om = ti.cast(o, ti.f64)
                 failed = (alive & ti.static((1 << self.NB) - 1)) == 0
             stored = ti.f64(0.0)
