@@ -33,7 +33,8 @@ def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5) -
 
     Cell pass: node ids 12, X and u of 3 nodes 12 r, l0 and k 6 r, cell slot forces 6 r
     written, alive 4; eps_f 3 r (fracture), eps_p 3 r read + written (plasticity or
-    fracture), theta0 3 r + lambda r (angles). Gather (per cell, 3 corner slots): entries
+    fracture), theta0 3 r + lambda 3 r (angles: one stiffness per corner, the isotropic
+    fit). Gather (per cell, 3 corner slots): entries
     12 + slot forces 6 r, plus per node offsets 4 and force 2 r written. Kick-drift (per
     node): u, v, f read, u, v written (10 r), mass 1 r, boundary kind 8.
     The ~0.5 nodes per cell of a large triangle mesh convert node traffic to per cell.
@@ -46,7 +47,7 @@ def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5) -
     if names & {"plasticity", "fracture"}:
         cell += 6 * r
     if "angles" in names:
-        cell += 4 * r
+        cell += 6 * r
     gather = 12 + 6 * r + nodes_per_cell * (4 + 2 * r)
     kick = nodes_per_cell * (11 * r + 8)
     return int(round(cell + gather + kick))
