@@ -27,8 +27,11 @@ def _cli(*args, signal_at=None):
     env = {k: v for k, v in os.environ.items() if k != "TI_SWDVIB_SIGNAL_AT"}
     if signal_at:
         env["TI_SWDVIB_SIGNAL_AT"] = signal_at
+    # a suite started in the background of a non-interactive shell has SIGINT ignored, and a
+    # child would inherit that: Ctrl-C is the default action again in the run
     return subprocess.Popen([sys.executable, "-m", "ti_swdvib.cli", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _done(p, timeout=300):
