@@ -129,7 +129,9 @@ def exact_math():
     runtime.configure(fast_math=old)
 
 
-@pytest.mark.parametrize("math_mode", ["fast", "exact"])
+# the exact-math variant compiles every effect set again without fast-math (~1 min on 2
+# cores with a cold kernel cache): slow; the fast one runs by default
+@pytest.mark.parametrize("math_mode", ["fast", pytest.param("exact", marks=pytest.mark.slow)])
 def test_effects_off_equal_effects_inert(math_mode, request):
     """Compiled out == compiled in but inert: bit for bit without fast-math; with it (the
     default) LLVM may contract the two programs differently, to round-off (measured 5e-15)."""

@@ -168,7 +168,9 @@ def test_every_parameter_is_checked_before_the_run(name, data):
     outcome(name, _params(name, drawn), steps=0)
 
 
-@pytest.mark.parametrize("name", SCENES)
+# rock_tension_3d's draws compile the 3D kernels for each (70 s on 2 cores): slow
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "rock_tension_3d"
+                                  else n for n in SCENES])
 @settings(max_examples=2, **FUZZ)
 @given(data=st.data())
 def test_draws_that_pass_the_checks_step_finitely(name, data):

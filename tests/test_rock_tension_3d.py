@@ -308,6 +308,7 @@ def strength_3d(material) -> float:
     return uniaxial_strength(material, True, dim=3)
 
 
+@pytest.mark.slow  # 80 s on 2 cores with a cold kernel cache
 @pytest.mark.skipif(NO_3D is not None, reason=NO_3D or "")
 def test_a_coarse_run_reaches_a_sane_peak():
     """~3000 tetrahedra to the peak and past it (a Simulation stepped by hand, so the

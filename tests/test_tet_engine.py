@@ -146,6 +146,7 @@ def test_p_wave_speed_of_a_3d_bar_within_1_percent():
     assert speed == pytest.approx(c, rel=0.01), (speed, c)
 
 
+@pytest.mark.slow  # 43 s on 2 cores
 def test_a_3d_bar_cracks_with_the_energy_balanced():
     """A bar pulled apart fast until it comes apart (regularization "cell"): energy in =
     stored + kinetic + dissipated (measured 7.8e-4 at dt_safety 0.5; the error of the

@@ -98,6 +98,7 @@ def test_the_2d_scene_has_no_z_column():
     assert sc.mesh.dim == 2 and sc.columns == {"lateral_strain": "-"}
 
 
+@pytest.mark.slow  # 18 s on 2 cores
 def test_a_tet_bar_breaks_near_a_measured_fraction_of_the_3d_strength(bar):
     """Default bond law (eps_y 1e-3, eps_b 3e-3, Case I) to the post-peak drop. Measured
     peak: 0.707 uniaxial_strength(m, dim=3) (42.64 MPa of 60.32 MPa) on this mesh at strain
