@@ -75,13 +75,11 @@ def _system(V):
 BOND_FLOOR = 0.1
 
 
-def fit(x, K2: float, mu: float):
-    """Per-area stiffnesses w (m, 6) [Pa] of triangles x (m, 3, 2) [m]: bonds w_e =
-    k_e l_e^2 / (A t) >= BOND_FLOOR 4 K2 / 3, corners w_c = lambda_c / (A t) >= 0, with
-    sum_q w_q V_q V_q^T nearest the isotropic stiffness; also the fit's relative error per
-    cell (m,) (0 where the cell is exactly isotropic)."""
-    V = strain_directions(np.asarray(x, float))
-    M = _system(V)
+def _fit(M, K2: float, mu: float):
+    """Per-area stiffnesses w (m, 6) [Pa] of triangles with the system M (``_system`` of
+    their strain directions V): bonds w_e = k_e l_e^2 / (A t) >= BOND_FLOOR 4 K2 / 3, corners
+    w_c = lambda_c / (A t) >= 0, with sum_q w_q V_q V_q^T nearest the isotropic stiffness;
+    also the fit's relative error per cell (m,) (0 where the cell is exactly isotropic)."""
     C = isotropic_stiffness(K2, mu)
     c = np.array([C[a, b] for a, b in _ENTRIES]) * _WEIGHT
     w = np.linalg.solve(M, np.broadcast_to(c, M.shape[:2])[..., None])[..., 0]
@@ -114,18 +112,18 @@ def calibrated(x, area, K2: float, mu: float):
     would give them, so the fit's target (K2*, mu*) is raised until the area-weighted
     isotropic projection of the fitted cells is (K2, mu) (fixed point, K* <- K* K / K_mean;
     a mesh of exactly fitted cells needs no update)."""
-    x = np.asarray(x, float)
-    V = strain_directions(x)
+    V = strain_directions(np.asarray(x, float))
+    M = _system(V)  # the geometry's part, the same for every target
     a = np.asarray(area, float) / np.sum(area)
     Ks, mus = K2, mu
-    w, err = fit(x, Ks, mus)
+    w, err = _fit(M, Ks, mus)
     for _ in range(VOIGT_UPDATES):
         Kp, mp = _projection(w, V)
         Km, mm = float(a @ Kp), float(a @ mp)
         if abs(Km / K2 - 1.0) < 1e-7 and abs(mm / mu - 1.0) < 1e-7 or not (Km > 0 and mm > 0):
             break
         Ks, mus = Ks * K2 / Km, mus * mu / mm
-        w, err = fit(x, Ks, mus)
+        w, err = _fit(M, Ks, mus)
     return w, err, (Ks, mus)
 
 

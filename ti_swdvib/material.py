@@ -266,38 +266,40 @@ class Material:
         if dim == 3:
             return _limit_3d(self, plasticity)
         if self.regularization == "cell":
-            *_, band, s0 = _cell_constants(self, plasticity)
+            band, s0 = _cell_constants(self, plasticity)[3:5]
             return band / s0
         ey = self.eps_y if plasticity else self.eps_b
         return _paper_limit(self, ey + self.alpha * (self.eps_b - ey))
 
 
 def _cell_constants(m: Material, plasticity: bool):
-    """(eps_y, eps_b, f_t [Pa], band [m], s0) of regularization "cell" with the bond law the
-    kernels use (elastic up to eps_b without the plasticity effect, scaled to f_t if the
-    material asks for it); the crack-band limit is band / s0 = 2 G_F E' / f_t^2."""
+    """(eps_y, eps_b, f_t [Pa], band [m], s0, eps_pk) of regularization "cell" with the bond
+    law the kernels use (elastic up to eps_b without the plasticity effect, scaled to f_t if
+    the material asks for it), eps_pk the axial strain of the homogeneous peak; the
+    crack-band limit is band / s0 = 2 G_F E' / f_t^2."""
     eps_y = m.eps_y if plasticity else m.eps_b
     eps_b = m.eps_b
     if m.f_t is not None and not plasticity:
         eps_b = eps_y = m.eps_b * m.f_t / uniaxial_strength(m, plasticity=False)
-    f_t = uniaxial_strength(m.replace(eps_y=eps_y, eps_b=eps_b, f_t=None))
+    f_t, eps_pk = uniaxial_peak(m.replace(eps_y=eps_y, eps_b=eps_b, f_t=None))
     band = 0.0 if m.G_F is None else 2.0 * m.G_F / f_t
-    return eps_y, eps_b, f_t, band, f_t / m.E_plane
+    return eps_y, eps_b, f_t, band, f_t / m.E_plane, eps_pk
 
 
-def _cell_flow_constants(m: Material, s0: float, c_tr: float, c_1: float) -> dict:
-    """The Calibration fields of cell flow (physics/flow.py) for the bond law of m (eps_y,
-    eps_b scaled): the cell yields where the homogeneous bond lattice does (axial strain
-    eps_y, stress E' eps_y) and hardens linearly to the same peak, f_t = E' s0 at the same
-    axial strain eps_pk. In uniaxial tension the flow is axial only, so the peak's plastic
+def _cell_flow_constants(m: Material, eps_y: float, s0: float, eps_pk: float, c_tr: float,
+                         c_1: float) -> dict:
+    """The Calibration fields of cell flow (physics/flow.py) for the bond law of m with the
+    (scaled) yield strain eps_y, whose homogeneous peak is s0 = f_t / E' at the axial strain
+    eps_pk (``_cell_constants``): the cell yields where the homogeneous bond lattice does
+    (axial strain eps_y, stress E' eps_y) and hardens linearly to the same peak, f_t = E' s0
+    at the same axial strain eps_pk. In uniaxial tension the flow is axial only, so the peak's plastic
     strain is gamma_pk = eps_pk - s0, the hardening h_p = (s0 - eps_y) / gamma_pk (in strain
     units: the yield function is kappa_e - eps_y - h_p gamma), and the onset of softening
     is at the total equivalent strain c_tr (eps_pk - nu' s0) + c_1 eps_pk."""
-    _, eps_pk = uniaxial_peak(m)
     gamma_pk = eps_pk - s0
-    if not gamma_pk > 1e-12 * s0 or m.eps_y >= s0:  # no hardening before the peak
+    if not gamma_pk > 1e-12 * s0 or eps_y >= s0:  # no hardening before the peak
         return dict(cell_flow=True, h_p=0.0, kappa0=float(s0), eps_y=float(s0))
-    h_p = (s0 - m.eps_y) / gamma_pk
+    h_p = (s0 - eps_y) / gamma_pk
     kappa0 = c_tr * (eps_pk - m.nu_plane * s0) + c_1 * eps_pk
     return dict(cell_flow=True, h_p=float(h_p), kappa0=float(kappa0))
 
@@ -347,16 +349,16 @@ def _cell_constants_3d(m: Material, plasticity: bool):
     if m.f_t is not None:
         scale = m.f_t / uniaxial_strength(base, plasticity, dim=3)
         eps_y, eps_b = eps_y * scale, eps_b * scale
-    f_t = uniaxial_strength(base.replace(eps_y=eps_y, eps_b=eps_b), dim=3)
+    f_t, eps_pk = uniaxial_peak(base.replace(eps_y=eps_y, eps_b=eps_b), dim=3)
     band = 0.0 if m.G_F is None else 2.0 * m.G_F / f_t
-    return eps_y, eps_b, f_t, band, f_t / m.E
+    return eps_y, eps_b, f_t, band, f_t / m.E, eps_pk
 
 
 def _limit_3d(m: Material, plasticity: bool) -> float:
     """Crack-band limit [m] of tetrahedra (Material.max_cell_size with dim 3)."""
     _check_nu_3d(m)
     if m.regularization == "cell":
-        *_, band, s0 = _cell_constants_3d(m, plasticity)
+        band, s0 = _cell_constants_3d(m, plasticity)[3:5]
         return band / s0
     ey = m.eps_y if plasticity else m.eps_b
     eps_hat = ey + m.alpha * (m.eps_b - ey)
@@ -843,14 +845,13 @@ def _failure(m: Material, l0, k, plasticity, fracture, strict, dim, size, t, lar
     soft = {}
     lim = math.inf  # the crack-band limit [m], inf without fracture energy
     if fracture and math.isfinite(eps_b) and m.regularization == "cell":
-        eps_y, eps_b, f_t, band, s0 = (_cell_constants(m, plasticity) if dim == 2
-                                       else _cell_constants_3d(m, plasticity))
+        eps_y, eps_b, f_t, band, s0, eps_pk = (_cell_constants(m, plasticity) if dim == 2
+                                               else _cell_constants_3d(m, plasticity))
         c_tr, c_1 = onset_coefficients(m, dim)
         soft = dict(regularization="cell", kappa0=float(eps_b), s0=s0,
                     band=float(band), f_t=float(f_t), c_tr=c_tr, c_1=c_1)
         if plasticity and dim == 2 and m.flow == "cell":
-            soft.update(_cell_flow_constants(m.replace(eps_y=eps_y, eps_b=eps_b, f_t=None),
-                                             s0, c_tr, c_1))
+            soft.update(_cell_flow_constants(m, eps_y, s0, eps_pk, c_tr, c_1))
         if m.G_F is not None:
             # a cell wider across the crack than the limit would snap back: it fails at the
             # peak (kappa_f = kappa0) and dissipates less than G_F

@@ -91,8 +91,8 @@ class Simulation:
         # fields and compiled passes from the process's pool (compiled once per effect set,
         # precision and cell type; reused by later simulations whatever their mesh)
         n, m = len(self.points), len(self.cells)
-        self.cell_flow = self.cell_softening and self.effects.plasticity and \
-            self.cal.cell_flow and self.cell.dim == 2
+        # the calibration sets cell_flow only for triangles with plasticity
+        self.cell_flow = self.cell_softening and self.cal.cell_flow
         self._lease = pool.acquire(self.cell, n, m, self.effects, self.cell_softening,
                                    precision, self.real, assembly, self.cell_flow)
         slot = self._lease.slot

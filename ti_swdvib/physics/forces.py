@@ -171,6 +171,13 @@ class ForcePass:
         return dthp
 
     @ti.func
+    def _plastic_angles(self, Xr, ep):
+        """Cell flow: the plastic angle changes (NC) [rad] of a cell whose bonds have the
+        plastic strains ep (NB), through its plastic strain tensor."""
+        P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
+        return self._plastic_parts(Xr, P00, P11, P01)
+
+    @ti.func
     def _flow(self, c, alive, Xr, ur, eps, dths, ep, yielded, k_total, n_total):
         """Cell flow of cell c this step: (bond plastic strains (NB), hardening variable,
         dgamma, dissipated work [J]). A cell that has not yielded has Ee = E: its equivalent
@@ -324,8 +331,7 @@ class ForcePass:
                         self.w_plastic[c] += ti.cast(wp, ti.f64)
             if ti.static(self.angles):
                 if yielded:
-                    P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
-                    dthp = self._plastic_parts(Xr, P00, P11, P01)
+                    dthp = self._plastic_angles(Xr, ep)
                     dths = dths - dthp
         inv_l = ti.Vector.zero(self.real, self.NB)
         for e in ti.static(range(self.NB)):
@@ -488,8 +494,7 @@ class ForcePass:
             ef, ep = self._bond_state(c)
             alive = self.alive[c]
             if ti.static(self.cell_flow and self.angles):
-                P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
-                dth = dth - self._plastic_parts(Xr, P00, P11, P01)
+                dth = dth - self._plastic_angles(Xr, ep)
             om = ti.f64(1.0)
             failed = False
             if ti.static(self.cell_softening):
