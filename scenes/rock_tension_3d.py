@@ -39,7 +39,7 @@ Parameters (name: default [unit] meaning):
     f_t: None [Pa] lab tensile strength: eps_y and eps_b are scaled (ratio kept) so the lattice has it at any h
     regularization: cell [-] cell (a cell softens as a whole past its peak; mesh-objective) or paper (Eq. 7 per bond)
     calibration: None [-] unused with tetrahedra (Cauchy-Born with the mesh-measured relaxation)
-    plastic_flow: None [-] unused with tetrahedra (each bond yields on its own)
+    plastic_flow: None [-] cell (a tetrahedron yields as a whole: one plastic strain tensor) or bond (each bond on its own, the paper's law); None: cell with regularization cell, bond with paper
     eps_theta: None [-] corner-angle strain at which a corner fails, fraction of its angle (None: never on its own)
     gamma_N: 0.33 [-] gamma/N of Eq. 7 (regularization paper; the default stands for the tetrahedron's 0.15)
     G_F: 20 [J/m^2] fracture energy (None: Case I)

@@ -470,8 +470,9 @@ def test_3d_homogeneous_response_and_cell_regularization_constants():
         assert uniaxial_strength(mat, plasticity=False, dim=3) == pytest.approx(30e9 * 2e-3, rel=1e-9)
     mesh = box(0.01, 0.01, 0.01, 0.004)
     mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=2e-3, alpha=0.2, G_F=40.0, f_t=3e6)
-    cal = calibrate(mat, mesh.points, mesh.cells)
+    cal = calibrate(mat.replace(plastic_flow="bond"), mesh.points, mesh.cells)
     assert cal.cell_softening and cal.eps_y / cal.kappa0 == pytest.approx(0.5, rel=1e-12)
+    assert not cal.cell_flow
     assert cal.f_t == pytest.approx(3e6, rel=1e-9)  # f_t is the 3D lattice's strength
     scaled = Material(E=30e9, nu=0.2, eps_y=cal.eps_y, eps_b=cal.kappa0, alpha=0.2)
     assert uniaxial_strength(scaled, dim=3) == pytest.approx(3e6, rel=1e-9)
@@ -564,3 +565,43 @@ def test_2d_calibration_is_bit_for_bit_unchanged():
             h.update(np.ascontiguousarray(v).tobytes() if isinstance(v, np.ndarray) else repr(v).encode())
         assert h.hexdigest() == want, key
     assert (cal.bulk_factor, cal.shear_factor) == (1.0, 1.0)
+
+
+def test_cell_flow_constants_in_3d():
+    """Cell flow on tetrahedra (the default with regularization "cell"): the homogeneous
+    cell yields at eps_y, hardens linearly to the 3D lattice's peak (f_t = E s0 at the
+    axial strain eps_pk of uniaxial_peak) and starts to soften there: kappa0 is the
+    equivalent strain of that state, c_tr (eps_pk - 2 nu s0) + c_1 eps_pk."""
+    from ti_swdvib.material import _cell_constants_3d
+    mesh = box(0.01, 0.01, 0.01, 0.004)
+    mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=2e-3, alpha=0.2, G_F=40.0, f_t=3e6)
+    cal = calibrate(mat, mesh.points, mesh.cells)
+    eps_y, eps_b, f_t, band, s0, eps_pk = _cell_constants_3d(mat, True)
+    assert cal.cell_flow and cal.f_t == pytest.approx(3e6, rel=1e-9)
+    assert cal.eps_y == pytest.approx(eps_y, rel=1e-12) and s0 == pytest.approx(1e-4, rel=1e-9)
+    assert cal.h_p == pytest.approx((s0 - eps_y) / (eps_pk - s0), rel=1e-12)
+    c_tr, c_1 = cal.c_tr, cal.c_1
+    assert cal.kappa0 == pytest.approx(c_tr * (eps_pk - 2 * 0.2 * s0) + c_1 * eps_pk, rel=1e-12)
+    # the same state through the reference's 3D yield function: at the peak the cell is on
+    # its yield surface (elastic strain s0 axially, -nu s0 laterally)
+    gamma_pk = eps_pk - s0
+    e = np.diag([s0, -0.2 * s0, -0.2 * s0])
+    assert c_tr * np.trace(e) + c_1 * s0 == pytest.approx(eps_y + cal.h_p * gamma_pk, rel=1e-12)
+
+
+def test_plastic_tensor_and_angles_of_tetrahedra():
+    """The reference's 3D cell-flow geometry: the plastic tensor is recovered from its six
+    bond projections, and the corners' plastic angle changes are the derivative of the
+    corner angles under the strain (central differences)."""
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(20, 4, 3)) * 1e-3
+    A = rng.normal(size=(20, 3, 3)) * 1e-4
+    P = 0.5 * (A + A.transpose(0, 2, 1))
+    proj = np.stack([np.einsum("ma,mab,mb->m", X[:, j] - X[:, i], P, X[:, j] - X[:, i])
+                     / ((X[:, j] - X[:, i]) ** 2).sum(-1) for i, j in TETRAHEDRON.bond_nodes], 1)
+    np.testing.assert_allclose(R.plastic_tensor(X, proj), P, rtol=0, atol=1e-12 * np.abs(P).max())
+    h = 1e-4
+    xp = X + h * np.einsum("mab,mnb->mna", P, X)
+    xm = X - h * np.einsum("mab,mnb->mna", P, X)
+    fd = (R.cell_angles(xp) - R.cell_angles(xm)) / (2 * h)
+    np.testing.assert_allclose(R.plastic_angles(X, P), fd, rtol=0, atol=1e-7 * np.abs(fd).max())

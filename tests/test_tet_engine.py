@@ -67,7 +67,8 @@ def test_tetrahedron_kernels_equal_numpy_reference():
 
 def test_tetrahedron_cell_softening_equals_numpy_reference():
     """Regularization "cell" on tetrahedra: onsets (3D equivalent strain and width),
-    softening, failures, against the reference."""
+    softening, failures and cell plastic flow (plastic strains, hardening variable and
+    work), against the reference."""
     mesh = random_tets(600, seed=5)
     mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0, eps_theta=0.02)
     sim = Simulation(mesh, mat)
@@ -88,7 +89,13 @@ def test_tetrahedron_cell_softening_equals_numpy_reference():
     assert np.abs(_cell_forces(sim) - f_ref).max() <= 1e-10 * np.abs(f_ref).max()
     assert np.array_equal(S.alive.to_numpy(), al_ref)
     assert np.abs(S.released.to_numpy() - rel_ref).max() <= 1e-9 * np.abs(rel_ref).max()
-    for name in ("kappa", "kappa_f", "w0"):
+    assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 1e-12 * np.abs(ep_ref).max()
+    names = ("kappa", "kappa_f", "w0")
+    assert sim.cell_flow  # the default with plasticity: a tetrahedron yields as a whole
+    names += ("gamma_p", "w_plastic")
+    flowed = st_ref["gamma_p"] > soft["gamma_p"]
+    assert flowed.sum() > 10, flowed.sum()
+    for name in names:
         got, want = getattr(S, name).to_numpy(), st_ref[name]
         assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max(), name
     onset = (al_ref & bit != 0) & (alive & bit == 0)
@@ -146,17 +153,15 @@ def test_p_wave_speed_of_a_3d_bar_within_1_percent():
     assert speed == pytest.approx(c, rel=0.01), (speed, c)
 
 
-@pytest.mark.slow  # 43 s on 2 cores
-def test_a_3d_bar_cracks_with_the_energy_balanced():
-    """A bar pulled apart fast until it comes apart (regularization "cell"): energy in =
-    stored + kinetic + dissipated (measured 7.8e-4 at dt_safety 0.5; the error of the
-    onset's dissipation falls with dt: 2.5e-3 at 0.9); the fracture energy is at least
-    G_F x section (a crack crossed it) and here about 3.6 x (the fast pull damages a band
-    several cells wide, not one plane)."""
-    W, H, h = 0.012, 0.036, 3e-3
+G_F_BAR = 60.0
+
+
+def _pull_apart(W, H, h):
+    """A W x W x H bar (box mesh h) pulled fast at its top until it comes apart
+    (regularization "cell", cell flow, dt_safety 0.5): (energies, final / peak reaction,
+    fracture energy / (G_F x section))."""
     mesh = box(W, W, H, h)
-    G_F = 60.0
-    mat = Material(E=30e9, nu=0.2, rho=2700, eps_y=1e-3, eps_b=1.5e-3, alpha=0.2, G_F=G_F)
+    mat = Material(E=30e9, nu=0.2, rho=2700, eps_y=1e-3, eps_b=1.5e-3, alpha=0.2, G_F=G_F_BAR)
     sim = Simulation(mesh, mat, dt_safety=0.5)
     X = mesh.points
     sim.fix(edge_nodes(X, "bottom"), "z")
@@ -170,7 +175,29 @@ def test_a_3d_bar_cracks_with_the_energy_balanced():
         if peak > 0 and r < 0.02 * peak:
             break
     e = sim.energies()
-    assert abs(e["balance_error"]) < 1.2e-3
-    assert sim.reaction(top)[2] < 0.05 * peak  # the bar has come apart
-    ratio = e["fracture"] / (G_F * W * W)
-    assert 3.0 < ratio < 4.2, ratio  # measured 3.59
+    return e, sim.reaction(top)[2] / peak, e["fracture"] / (G_F_BAR * W * W)
+
+
+def test_a_small_3d_bar_cracks_with_the_energy_balanced():
+    """_pull_apart on a 6 x 6 x 18 mm bar (h 2 mm, 711 tetrahedra, 600 steps, a few seconds):
+    energy in = stored + kinetic + dissipated, measured 2.0e-3 (the error of the onsets' and
+    the flow's dissipation, which falls with dt); it comes apart; a crack crossed it
+    (fracture energy 2.32 x G_F x section, a band several cells wide)."""
+    e, final, ratio = _pull_apart(0.006, 0.018, 2e-3)
+    assert abs(e["balance_error"]) < 3e-3, e["balance_error"]
+    assert final < 0.05
+    assert 1.0 < ratio < 3.5, ratio
+    assert e["plastic"] > 0
+
+
+@pytest.mark.slow  # 43 s on 2 cores
+def test_a_3d_bar_cracks_with_the_energy_balanced():
+    """_pull_apart on a 12 x 12 x 36 mm bar (h 3 mm): energy in = stored + kinetic +
+    dissipated (measured 1.79e-3 at dt_safety 0.5 and 5.3e-4 at 0.25: the error of the
+    onsets' and the flow's dissipation falls with dt; 7.8e-4 at 0.5 with each bond yielding
+    on its own); the fracture energy is at least G_F x section (a crack crossed it) and
+    here about 3.6 x (the fast pull damages a band several cells wide, not one plane)."""
+    e, final, ratio = _pull_apart(0.012, 0.036, 3e-3)
+    assert abs(e["balance_error"]) < 2.5e-3
+    assert final < 0.05  # the bar has come apart
+    assert 3.0 < ratio < 4.2, ratio  # measured 3.56 (3.59 with bond flow)

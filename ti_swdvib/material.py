@@ -287,7 +287,7 @@ def _cell_constants(m: Material, plasticity: bool):
 
 
 def _cell_flow_constants(m: Material, eps_y: float, s0: float, eps_pk: float, c_tr: float,
-                         c_1: float) -> dict:
+                         c_1: float, dim: int = 2) -> dict:
     """The Calibration fields of cell flow (physics/flow.py) for the bond law of m with the
     (scaled) yield strain eps_y, whose homogeneous peak is s0 = f_t / E' at the axial strain
     eps_pk (``_cell_constants``): the cell yields where the homogeneous bond lattice does
@@ -295,12 +295,15 @@ def _cell_flow_constants(m: Material, eps_y: float, s0: float, eps_pk: float, c_
     at the same axial strain eps_pk. In uniaxial tension the flow is axial only, so the peak's plastic
     strain is gamma_pk = eps_pk - s0, the hardening h_p = (s0 - eps_y) / gamma_pk (in strain
     units: the yield function is kappa_e - eps_y - h_p gamma), and the onset of softening
-    is at the total equivalent strain c_tr (eps_pk - nu' s0) + c_1 eps_pk."""
+    is at the total equivalent strain c_tr (eps_pk - nu' s0) + c_1 eps_pk (``dim`` 3: the two
+    lateral directions contract elastically, c_tr (eps_pk - 2 nu s0) + c_1 eps_pk, with E'
+    = E)."""
     gamma_pk = eps_pk - s0
     if not gamma_pk > 1e-12 * s0 or eps_y >= s0:  # no hardening before the peak
         return dict(cell_flow=True, h_p=0.0, kappa0=float(s0), eps_y=float(s0))
     h_p = (s0 - eps_y) / gamma_pk
-    kappa0 = c_tr * (eps_pk - m.nu_plane * s0) + c_1 * eps_pk
+    lateral = m.nu_plane * s0 if dim == 2 else 2.0 * m.nu * s0
+    kappa0 = c_tr * (eps_pk - lateral) + c_1 * eps_pk
     return dict(cell_flow=True, h_p=float(h_p), kappa0=float(kappa0))
 
 
@@ -850,8 +853,8 @@ def _failure(m: Material, l0, k, plasticity, fracture, strict, dim, size, t, lar
         c_tr, c_1 = onset_coefficients(m, dim)
         soft = dict(regularization="cell", kappa0=float(eps_b), s0=s0,
                     band=float(band), f_t=float(f_t), c_tr=c_tr, c_1=c_1)
-        if plasticity and dim == 2 and m.flow == "cell":
-            soft.update(_cell_flow_constants(m, eps_y, s0, eps_pk, c_tr, c_1))
+        if plasticity and m.flow == "cell":
+            soft.update(_cell_flow_constants(m, eps_y, s0, eps_pk, c_tr, c_1, dim))
         if m.G_F is not None:
             # a cell wider across the crack than the limit would snap back: it fails at the
             # peak (kappa_f = kappa0) and dissipates less than G_F

@@ -145,20 +145,40 @@ def green_strain(X, x):
 
 
 def plastic_tensor(X, eps_p):
-    """Plastic strain tensors (m,2,2) of triangles (reference nodes X (m,3,2)) whose bonds
-    have the plastic strains eps_p (m,3): d_e . P . d_e / |d_e|^2 = eps_p_e."""
+    """Plastic strain tensors (m,dim,dim) of cells (reference nodes X (m,NV,dim)) whose
+    bonds have the plastic strains eps_p (m,NB): d_e . P . d_e / |d_e|^2 = eps_p_e (3 bonds
+    span the symmetric 2 x 2 tensors, a tetrahedron's 6 the 3 x 3 ones)."""
+    dim = X.shape[-1]
+    pairs = [(0, 0), (1, 1)] + ([(0, 1)] if dim == 2 else [(2, 2), (0, 1), (0, 2), (1, 2)])
     rows = []
     for i, j in _cell(X).bond_nodes:
         d = X[:, j] - X[:, i]
-        rows.append(np.stack([d[:, 0] ** 2, d[:, 1] ** 2, 2 * d[:, 0] * d[:, 1]], -1)
+        rows.append(np.stack([d[:, a] * d[:, b] * (1 if a == b else 2) for a, b in pairs], -1)
                     / (d ** 2).sum(-1)[:, None])
     p = np.linalg.solve(np.stack(rows, 1), np.asarray(eps_p, float)[..., None])[..., 0]
-    return np.stack([np.stack([p[:, 0], p[:, 2]], -1), np.stack([p[:, 2], p[:, 1]], -1)], 1)
+    P = np.zeros((len(p), dim, dim))
+    for q, (a, b) in enumerate(pairs):
+        P[:, a, b] = P[:, b, a] = p[:, q]
+    return P
 
 
 def plastic_angles(X, P):
-    """Angle changes (m,3) [rad] the strain tensors P (m,2,2) give the corners of triangles
-    X: the rotation (d x P d) / |d|^2 of the edge I->K less that of I->J."""
+    """Angle changes (m,NC) [rad] the strain tensors P (m,dim,dim) give the corners of
+    cells X. Triangles: the rotation (d x P d) / |d|^2 of the edge I->K less that of I->J.
+    Tetrahedra (unsigned angles): the linearised change of theta = acos(a.b / |a||b|),
+    -(2 a.P.b - a.b (a.P.a / |a|^2 + b.P.b / |b|^2)) / |a x b|."""
+    def quad(u, v):
+        return np.einsum("ma,mab,mb->m", u, P, v)
+
+    if X.shape[-1] == 3:
+        out = []
+        for I, J, K in _cell(X).corner_nodes:
+            a, b = X[:, J] - X[:, I], X[:, K] - X[:, I]
+            out.append(-(2.0 * quad(a, b) - (a * b).sum(-1) * (quad(a, a) / (a ** 2).sum(-1)
+                                                                + quad(b, b) / (b ** 2).sum(-1)))
+                       / np.sqrt((np.cross(a, b) ** 2).sum(-1)))
+        return np.stack(out, 1)
+
     def rot(d):
         Pd = np.einsum("mab,mb->ma", P, d)
         return (d[:, 0] * Pd[:, 1] - d[:, 1] * Pd[:, 0]) / (d ** 2).sum(-1)
@@ -168,13 +188,14 @@ def plastic_angles(X, P):
 
 def cell_flow(X, x, l0, k, eps_p, gamma, alive, theta0, lam, eps_y, h_p, c_tr, c_1,
               angles=True):
-    """One step of cell plastic flow (physics/flow.py) of triangles: (eps_p (m,3) the bonds'
-    plastic strains after it, gamma (m,), dgamma (m,), the work it dissipated (m,) [J]).
-    Rankine on the elastic Green strain with linear hardening, flow dgamma n n."""
+    """One step of cell plastic flow (physics/flow.py) of triangles or tetrahedra: (eps_p
+    (m,NB) the bonds' plastic strains after it, gamma (m,), dgamma (m,), the work it
+    dissipated (m,) [J]). Rankine on the elastic Green strain with linear hardening, flow
+    dgamma n n."""
     P = plastic_tensor(X, eps_p)
     w, v = np.linalg.eigh(green_strain(X, x) - P)
-    kap = c_tr * (w[:, 0] + w[:, 1]) + c_1 * w[:, 1]
-    n = v[:, :, 1]
+    kap = c_tr * w.sum(-1) + c_1 * w[:, -1]
+    n = v[:, :, -1]
     dg = np.maximum(kap - (eps_y + h_p * gamma), 0.0) / (c_tr + c_1 + h_p)
     cell = _cell(x)
     s, S = np.zeros(len(x)), np.zeros(len(x))

@@ -1,6 +1,6 @@
-"""Cell plastic flow (plastic_flow "cell", with regularization "cell", triangles): one
-plastic strain tensor per cell instead of one plastic strain per bond, as Taichi functions;
-the numpy twin is ``ti_swdvib.reference.cell_flow``.
+"""Cell plastic flow (plastic_flow "cell", with regularization "cell"; triangles and
+tetrahedra): one plastic strain tensor per cell instead of one plastic strain per bond, as
+Taichi functions; the numpy twin is ``ti_swdvib.reference.cell_flow``.
 
 The cell yields as a whole: Rankine in strain units with linear hardening, the yield
 function c_tr tr(Ee) + c_1 Ee_1 - (eps_y + h_p gamma) of the elastic strain Ee = E - Ep
@@ -10,9 +10,15 @@ strain n_e . Ep . n_e of its direction, each corner about the angle change Ep gi
 (docs/physics.md). Why: with one plastic strain per bond, a cell's plastic stiffness
 depends on how its three bonds lie to the load, so under a uniform load the cells yield
 unlike each other and the most yielded ones reach the peak first.
+
+Triangles carry the tensor as its three components (P00, P11, P01), tetrahedra as a 3 x 3
+matrix. A tetrahedron's six bond directions span the symmetric 3 x 3 tensors, and the
+tensor with the bond projections p_e is P = sum_e p_e D_e with the dual tensors
+D_e = -|d_e|^2 sym(g_i (x) g_j) of its edges e = (i, j), g_a = grad N_a the gradients of
+its linear shape functions (g_a . d_e = delta_aj - delta_ai, so d_e . D_f . d_e / |d_e|^2
+is 1 for f = e and 0 otherwise): no 6 x 6 solve.
 """
 import taichi as ti
-
 
 
 @ti.func
@@ -56,3 +62,36 @@ def rotation(d, P00, P11, P01):
     """Rotation [rad] of the vector d under the strain P: (d x P d) / |d|^2 (the skew part
     of a displacement gradient turns all edges alike and leaves the angles)."""
     return (d[0] * (P01 * d[0] + P11 * d[1]) - d[1] * (P00 * d[0] + P01 * d[1])) / d.norm_sqr()
+
+
+@ti.func
+def tensor_of_3d(Xr, p, bond_nodes: ti.template()):
+    """The plastic strain tensor (3 x 3) [-] of a tetrahedron (reference positions Xr
+    relative to node 0, NV x 3) whose six bonds have the plastic strains p: sum_e p_e D_e
+    (module docstring)."""
+    Dm = ti.Matrix.cols([Xr[1, :], Xr[2, :], Xr[3, :]])
+    Gi = Dm.inverse()  # row a - 1: grad N_a, a = 1..3
+    g = ti.Matrix.rows([-(Gi[0, :] + Gi[1, :] + Gi[2, :]), Gi[0, :], Gi[1, :], Gi[2, :]])
+    P = 0.0 * Dm
+    for e in ti.static(range(6)):
+        i, j = ti.static(bond_nodes[e])
+        d = Xr[j, :] - Xr[i, :]
+        gi, gj = g[i, :], g[j, :]
+        P += (-0.5 * p[e] * d.norm_sqr()) * (gi.outer_product(gj) + gj.outer_product(gi))
+    return P
+
+
+@ti.func
+def along_3d(d, P):
+    """Strain d . P . d / |d|^2 [-] of the symmetric 3 x 3 tensor P along the vector d."""
+    return d.dot(P @ d) / d.norm_sqr()
+
+
+@ti.func
+def corner_change_3d(a, b, P):
+    """Change [rad] of the (unsigned) angle between the edges a and b under the small strain
+    P: the linearised change of acos(a . b / |a| |b|),
+    -(2 a.P.b - a.b (a.P.a / |a|^2 + b.P.b / |b|^2)) / |a x b|."""
+    Pa, Pb = P @ a, P @ b
+    return -(2.0 * a.dot(Pb) - a.dot(b) * (a.dot(Pa) / a.norm_sqr() + b.dot(Pb) / b.norm_sqr())) \
+        / a.cross(b).norm()

@@ -11,9 +11,10 @@ from ..state import PRESCRIBED, FieldSet, bind_fields, finite
 from .angle import (corner_angle_3d, corner_delta, corner_delta_3d, corner_forces,
                     corner_forces_3d, edge_rotation, wrap_angle)
 from .bond import bond_dissipation, bond_update
-from .flow import along, rotation, tensor_of, yield_step
+from .flow import (along, along_3d, corner_change_3d, rotation, tensor_of, tensor_of_3d,
+                   yield_step)
 from .softening import (closure, equivalent_strain, equivalent_strain_3d, green_strain,
-                        rankine, softening_factor, width_across)
+                        green_strain_3d, rankine, rankine_3d, softening_factor, width_across)
 
 
 #: the material constants the passes read at run time (ForcePass.law), so one compiled
@@ -44,9 +45,8 @@ class ForcePass:
         self.cell_softening = self.fracture and bool(cell_softening)
         self.bond_softening = self.fracture and not self.cell_softening
         # cell plastic flow (physics/flow.py): the cell yields as a whole, its bonds and
-        # corners act about the plastic strain tensor; triangles with cell softening only
-        self.cell_flow = self.cell_softening and self.plasticity and bool(cell_flow) and \
-            self.dim == 2
+        # corners act about the plastic strain tensor; with cell softening only
+        self.cell_flow = self.cell_softening and self.plasticity and bool(cell_flow)
         self.atomic = assembly == "atomic"
         self.params = FieldSet({"law": len(LAW)})
         self.law = self.params.add("law", real, "law")
@@ -159,23 +159,73 @@ class ForcePass:
                         dth[ci] = corner_delta(a, b, a0, b0)
         return x, l, eps, dth, Xr, ur
 
+    # -- cell flow: the plastic strain tensor P is (P00, P11, P01) of a triangle, the 3 x 3
+    # matrix of a tetrahedron (physics/flow.py)
     @ti.func
-    def _plastic_parts(self, Xr, P00, P11, P01):
-        """Cell flow: the plastic angle change (NC) [rad] the plastic strain tensor P gives
-        each corner (the rotation of its edge I->K less that of I->J)."""
+    def _tensor(self, Xr, ep):
+        """The plastic strain tensor of a cell whose bonds have the plastic strains ep."""
+        if ti.static(self.dim == 2):
+            P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
+            return ti.Vector([P00, P11, P01])
+        else:
+            return tensor_of_3d(Xr, ep, self.bond_nodes)
+
+    @ti.func
+    def _zero_tensor(self):
+        if ti.static(self.dim == 2):
+            return ti.Vector.zero(self.real, 3)
+        else:
+            return ti.Matrix.zero(self.real, 3, 3)
+
+    @ti.func
+    def _dyad(self, n):
+        """The tensor n n of a unit vector n (the direction of the flow)."""
+        if ti.static(self.dim == 2):
+            return ti.Vector([n[0] * n[0], n[1] * n[1], n[0] * n[1]])
+        else:
+            return n.outer_product(n)
+
+    @ti.func
+    def _along(self, d, P):
+        """Strain d . P . d / |d|^2 [-] of the tensor P along the vector d."""
+        if ti.static(self.dim == 2):
+            return along(d, P[0], P[1], P[2])
+        else:
+            return along_3d(d, P)
+
+    @ti.func
+    def _elastic_rankine(self, Xr, ur, P):
+        """Equivalent strain and principal direction of the elastic Green strain E - P."""
+        if ti.static(self.dim == 2):
+            E00, E11, E01 = green_strain(Xr, ur)
+            return rankine(E00 - P[0], E11 - P[1], E01 - P[2], self._c("c_tr"), self._c("c_1"))
+        else:
+            return rankine_3d(green_strain_3d(Xr, ur) - P, self._c("c_tr"), self._c("c_1"))
+
+    @ti.func
+    def _plastic_parts(self, Xr, P):
+        """The plastic angle change (NC) [rad] the strain tensor P gives each corner:
+        triangles, the rotation of its edge I->K less that of I->J; tetrahedra, the
+        linearised change of the unsigned angle."""
         dthp = ti.Vector.zero(self.real, self.NC)
-        for ci in ti.static(range(self.NC)):
-            I, J, K = ti.static(self.corner_nodes[ci])
-            dthp[ci] = rotation(Xr[K, :] - Xr[I, :], P00, P11, P01) - \
-                rotation(Xr[J, :] - Xr[I, :], P00, P11, P01)
+        if ti.static(self.dim == 2):
+            for ci in ti.static(range(self.NC)):
+                I, J, K = ti.static(self.corner_nodes[ci])
+                dthp[ci] = rotation(Xr[K, :] - Xr[I, :], P[0], P[1], P[2]) - \
+                    rotation(Xr[J, :] - Xr[I, :], P[0], P[1], P[2])
+        else:
+            # a loop, not unrolled: twelve inlined corners made the pass compile for minutes
+            nodes = ti.Matrix(self.corner_nodes, dt=ti.i32)
+            for ci in range(self.NC):
+                I, J, K = nodes[ci, 0], nodes[ci, 1], nodes[ci, 2]
+                dthp[ci] = corner_change_3d(Xr[J, :] - Xr[I, :], Xr[K, :] - Xr[I, :], P)
         return dthp
 
     @ti.func
     def _plastic_angles(self, Xr, ep):
         """Cell flow: the plastic angle changes (NC) [rad] of a cell whose bonds have the
         plastic strains ep (NB), through its plastic strain tensor."""
-        P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
-        return self._plastic_parts(Xr, P00, P11, P01)
+        return self._plastic_parts(Xr, self._tensor(Xr, ep))
 
     @ti.func
     def _flow(self, c, alive, Xr, ur, eps, dths, ep, yielded, k_total, n_total):
@@ -186,11 +236,10 @@ class ForcePass:
         bonds and corners conjugate to the flow n n before it and S its stiffness (s falls
         linearly with dgamma, so the trapezoid is exact)."""
         k, n = k_total, n_total
-        P00, P11, P01 = 0.0 * k, 0.0 * k, 0.0 * k
+        P = self._zero_tensor()
         if yielded:
-            E00, E11, E01 = green_strain(Xr, ur)
-            P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
-            k, n = rankine(E00 - P00, E11 - P11, E01 - P01, self._c("c_tr"), self._c("c_1"))
+            P = self._tensor(Xr, ep)
+            k, n = self._elastic_rankine(Xr, ur, P)
         gam = self.gamma_p[c]
         dg = yield_step(k, gam, self._c("eps_y"), self._c("h_p"), self._c("c_tr"),
                         self._c("c_1"))
@@ -198,21 +247,20 @@ class ForcePass:
         work = 0.0 * dg
         if dg > 0.0:
             k_, l0 = self.k[c], self.l0[c]
-            nn0, nn1, nn01 = n[0] * n[0], n[1] * n[1], n[0] * n[1]
+            N = self._dyad(n)
             s = 0.0 * dg
             S = 0.0 * dg
             for e in ti.static(range(self.NB)):
                 i, j = ti.static(self.bond_nodes[e])
-                d = Xr[j, :] - Xr[i, :]
-                pn = along(d, nn0, nn1, nn01)
+                pn = self._along(Xr[j, :] - Xr[i, :], N)
                 kl2 = k_[e] * l0[e] * l0[e]
                 s += kl2 * (eps[e] - ep[e]) * pn
                 S += kl2 * pn * pn
                 out[e] = ep[e] + dg * pn
             if ti.static(self.angles):
                 lam = self.lam[c]
-                dthp = self._plastic_parts(Xr, P00, P11, P01)
-                gn = self._plastic_parts(Xr, nn0, nn1, nn01)
+                dthp = self._plastic_parts(Xr, P)
+                gn = self._plastic_parts(Xr, N)
                 for ci in ti.static(range(self.NC)):
                     if alive & ti.static(1 << (self.NB + ci)) != 0:
                         lc = self._corner_stiffness(lam, ci)
@@ -318,7 +366,10 @@ class ForcePass:
         dthp = ti.Vector.zero(self.real, self.NC)
         if ti.static(self.cell_flow):
             # most cells of a run never yield: their plastic strains are zero
-            yielded = ep[0] != 0.0 or ep[1] != 0.0 or ep[2] != 0.0
+            yielded = False
+            for e in ti.static(range(self.NB)):
+                if ep[e] != 0.0:
+                    yielded = True
             if ti.static(update):
                 if not (frozen or failed):
                     ep_new, gam, dg, wp = self._flow(c, alive, Xr, ur, eps, dths, ep, yielded,

@@ -122,10 +122,22 @@ def equivalent_strain_3d(Xr, ur, c_tr, c_1):
     """equivalent_strain of a tetrahedron [-] and its principal direction (unit 3-vector):
     c_tr tr(E) + c_1 E1 of the Green strain E from H = [du1 du2 du3] [X1 X2 X3]^-1 (rows 1-3
     of the NV x 3 matrices Xr, ur: positions and displacements relative to node 0)."""
+    return rankine_3d(green_strain_3d(Xr, ur), c_tr, c_1)
+
+
+@ti.func
+def green_strain_3d(Xr, ur):
+    """Green strain (3 x 3) [-] of a tetrahedron from H = [du1 du2 du3] [X1 X2 X3]^-1 (rows
+    1-3 of the NV x 3 matrices Xr, ur: positions and displacements relative to node 0)."""
     Dm = ti.Matrix.cols([Xr[1, :], Xr[2, :], Xr[3, :]])
     Du = ti.Matrix.cols([ur[1, :], ur[2, :], ur[3, :]])
     H = Du @ Dm.inverse()
-    E = 0.5 * (H + H.transpose() + H.transpose() @ H)
+    return 0.5 * (H + H.transpose() + H.transpose() @ H)
+
+
+@ti.func
+def rankine_3d(E, c_tr, c_1):
+    """c_tr tr(E) + c_1 E1 [-] of a symmetric 3 x 3 strain and the unit eigenvector of E1."""
     E1, n = largest_eigenpair_3(E)
     return c_tr * (E[0, 0] + E[1, 1] + E[2, 2]) + c_1 * E1, n
 
