@@ -198,3 +198,62 @@ def test_mts_reference_values():
     assert mts_angle(0.0)["theta0"] == pytest.approx(-math.degrees(math.acos(1 / 3)))
     assert mts_angle(0.0)["horizontal"] == pytest.approx(19.471, abs=1e-3)
     assert mts_angle(1e-6)["theta0"] == pytest.approx(mts_angle(0.0)["theta0"], abs=1e-4)
+
+
+# ------------------------------------------------------------------ 3D flaws
+def _prism_run(flaw):
+    from types import SimpleNamespace
+
+    from ti_swdvib.geometry3d import prism_with_flaw
+    mesh = prism_with_flaw(0.02, 0.03, 0.04, 4e-3, flaw=flaw, dip=60.0, flaw_length=8e-3,
+                           h_flaw=2e-3)
+    sim = SimpleNamespace(points=mesh.points, cells=mesh.cells, mesh=mesh)
+    return SimpleNamespace(sim=sim, scene=SimpleNamespace(mesh=mesh)), mesh
+
+
+@pytest.mark.parametrize("flaw", ["through", "penny"])
+def test_a_3d_flaw_is_probed_in_the_x_z_plane(flaw):
+    """rock_tension_3d's flaws lie in the x-z plane (load along z): the probe takes their
+    mid-plane tips and centre in (x, z) and measures angles from +x in that plane, as
+    rock_tension's in x-y. A through flaw watches every cell; a penny flaw only a slice about
+    its centre plane y = y_c. A synthetic wing crack rising at 25 deg from one tip is found."""
+    run, mesh = _prism_run(flaw)
+    probe = CrackTipProbe.for_run(run)
+    assert probe.plane == (0, 2) and probe.result()["plane"] == "x-z"
+    np.testing.assert_allclose(probe.tips, mesh.tips[:, [0, 2]])
+    np.testing.assert_allclose(probe.center, mesh.crack["center"][[0, 2]])
+    assert probe.behind == pytest.approx(5e-4)
+    cen3 = mesh.points[mesh.cells].mean(axis=1)
+    np.testing.assert_allclose(probe.centroids, cen3[:, [0, 2]])
+    if flaw == "through":
+        assert probe.cells_in is None
+    else:
+        y = cen3[:, 1]
+        inside = probe.cells_in
+        assert 0 < inside.sum() < len(inside)
+        assert np.all(np.abs(y[inside] - mesh.crack["center"][1]) < np.abs(y[~inside] - mesh.crack["center"][1]).min() + 1e-12)
+    # cells along a 25 deg line from the second tip (in x-z) break one after another
+    tip = probe.tips[1]
+    u = np.array([math.cos(math.radians(25.0)), math.sin(math.radians(25.0))])
+    watched = np.ones(len(cen3), bool) if probe.cells_in is None else probe.cells_in
+    dmg = np.zeros(len(cen3))
+    for step, s in enumerate(np.arange(1, 6) * 1.5e-3):
+        d = np.hypot(*(probe.centroids - (tip + s * u)).T)
+        d[~watched] = np.inf
+        dmg[int(np.argmin(d))] = 0.6
+        probe.record(dmg, step + 1)
+    a = probe.angles()[1]
+    assert a == pytest.approx(25.0, abs=8.0), a
+    assert math.isnan(probe.angles()[0])
+    # a cell outside a penny flaw's slice never counts
+    if flaw == "penny":
+        out = int(np.flatnonzero(~probe.cells_in)[0])
+        dmg[out] = 1.0
+        probe.record(dmg, 99)
+        assert probe.first_broken[out] == -1
+
+
+def test_2d_meshes_keep_the_x_y_plane():
+    pts, cells = _grid_mesh()
+    probe = CrackTipProbe(pts, cells, [[0.01, 0.02]])
+    assert probe.plane == (0, 1) and probe.cells_in is None

@@ -252,3 +252,36 @@ def test_tet_faces_of_the_box(sim):
     assert (own[:, 1] < 0).sum() == boundary
     assert 2 * len(tri) - boundary == 4 * m  # every inner face is shared by two cells
     assert np.all(np.any(sim.cells[own[:, 0]] == apex[:, None], axis=1))
+
+
+@pytest.mark.parametrize("size", [(430, 650), (640, 360), (1280, 720)])
+def test_panel_labels_stay_in_their_panels(sim, size, monkeypatch):
+    """The view's label ("crack surface: N cells") and the section's ("section y = ...")
+    are drawn each within its own panel's columns: in a movie frame's field panel (about
+    430 x 650) the long view label used to run into the section label. Where the long one
+    does not fit, a short one is drawn."""
+    import ti_swdvib.render3d as r3
+    real = r3._text()
+    drawn = []
+
+    class Recorder:
+        def mask(self, text, px):
+            return real.mask(text, px)
+
+        def draw(self, img, text, x, baseline, px, **kw):
+            drawn.append((text, x, baseline, real.mask(text, px)[0].shape[1]))
+            return real.draw(img, text, x, baseline, px, **kw)
+
+    monkeypatch.setattr(r3, "_text", lambda: Recorder())
+    sim.dmg[:] = 1.0  # every cell cracked: a four-digit count, as on a real specimen
+    r = Renderer3D(sim, *size)
+    r.frame()
+    labels = [d for d in drawn if d[2] == r._label_row]
+    assert len(labels) == 2, drawn
+    (view, xv, _, wv), (sec, xs, _, ws) = labels
+    assert "cracked" in view or "crack surface" in view
+    assert "y = " in sec and ("section" in sec or "cut" in sec)
+    s0, s1 = r.panels["section"][:2]
+    assert xv == r.panels["view"][0] and xs == s0
+    assert xv + wv < s0  # the view's label ends before the section's begins
+    assert xs + ws <= max(s1, s0 + 1) + 1

@@ -332,8 +332,9 @@ def test_a_coarse_run_reaches_a_sane_peak():
     f_t = strength_3d(sc.material)
     assert np.all(np.isfinite(stress))
     assert 0.2 * f_t < stress[i] < 1.1 * f_t, (stress[i], f_t)
-    # pinned: measured 1.350330 MPa (0.347 f_t) on this 3,294-tetrahedron mesh
-    assert stress[i] == pytest.approx(1.350330e6, rel=1e-5)
+    # pinned: measured 1.351381 MPa (0.347 f_t) on this 3,294-tetrahedron mesh with cell
+    # flow (1.350330 MPa with each bond yielding on its own)
+    assert stress[i] == pytest.approx(1.351381e6, rel=1e-5)
     assert 0 < i < len(rows) - 1 and stress[-1] < 0.5 * stress[i]  # past the peak
     assert sim.broken_bonds() > 0
 
@@ -356,10 +357,16 @@ def test_load_scene_runs_to_the_post_peak_drop():
     why = _runner_takes_3d()
     if why:
         pytest.skip(why)
+    from ti_swdvib.probes import CrackTipProbe
     run = load_scene("rock_tension_3d", quiet=True, dip=45.0, **COARSE)
+    probe = CrackTipProbe.for_run(run).attach(run)  # tips and angles in the x-z plane
     reason = run.run(progress=False)
     s = run.summary()
     assert "post-peak drop" in reason, reason
     f_t = strength_3d(run.scene.material)
     assert 0.2 * f_t < s["peak_stress"] < 1.1 * f_t
     assert s["broken_bonds"] > 0 and s["energy_balance_error"] < 0.02
+    # the wing cracks leave both tips: an initiation and a path angle at each
+    assert len(probe.tips) == 2 and probe.result()["broken_cells"] > 0
+    assert all(np.isfinite(a) for a in probe.angles())
+    assert all(np.isfinite(r["angle"]) for r in probe.path_angles(run.sim.damage()))

@@ -59,22 +59,35 @@ CRACKED = 0.5
 
 
 # ------------------------------------------------------------------ geometry
-def cell_centroids(points, cells) -> np.ndarray:
-    """(m, 2) centroids of the triangles."""
-    P = np.asarray(points, float)[:, :2]
+def cell_centroids(points, cells, plane=(0, 1)) -> np.ndarray:
+    """(m, 2) centroids of the cells, in the coordinates ``plane`` of the points (x, y for
+    triangles; e.g. (0, 2), x and z, for tetrahedra seen in the x-z plane)."""
+    P = np.asarray(points, float)[:, list(plane)]
     return P[np.asarray(cells)].mean(axis=1)
 
 
-def local_cell_size(points, cells, at, k: int = 12) -> float:
-    """Median sqrt(2 x area) of the ``k`` cells whose centroids are nearest to ``at`` [m]."""
-    P = np.asarray(points, float)[:, :2]
+def _cell_sizes(points, cells) -> np.ndarray:
+    """(m,) size [m] of each cell: sqrt(2 x area) of a triangle, the edge (6 sqrt2 V)^(1/3) of
+    the regular tetrahedron of its volume V."""
+    P = np.asarray(points, float)
     C = np.asarray(cells)
-    cen = P[C].mean(axis=1)
+    if C.shape[1] == 4:
+        a, b, c = (P[C[:, q]] - P[C[:, 0]] for q in (1, 2, 3))
+        vol = np.abs(np.einsum("mi,mi->m", a, np.cross(b, c))) / 6.0
+        return np.cbrt(6.0 * math.sqrt(2.0) * vol)
+    P = P[:, :2]
+    a, b, c = P[C[:, 0]], P[C[:, 1]], P[C[:, 2]]
+    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    return np.sqrt(2.0 * area)
+
+
+def local_cell_size(points, cells, at, k: int = 12, plane=(0, 1)) -> float:
+    """Median size (``_cell_sizes``) of the ``k`` cells whose centroids (in ``plane``) are
+    nearest to ``at`` [m]."""
+    cen = cell_centroids(points, cells, plane)
     d = np.hypot(*(cen - np.asarray(at, float)).T)
     near = np.argsort(d, kind="stable")[:k]
-    a, b, c = P[C[near, 0]], P[C[near, 1]], P[C[near, 2]]
-    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
-    return float(np.median(np.sqrt(2.0 * area)))
+    return float(np.median(_cell_sizes(points, np.asarray(cells)[near])))
 
 
 def line_orientation(vectors) -> float:
@@ -205,17 +218,22 @@ class CrackTipProbe:
     """
 
     def __init__(self, points, cells, tips, center=None, radius=None, n_first=6, behind=None,
-                 crack_width=None):
-        self.points = np.asarray(points, float)[:, :2]
+                 crack_width=None, plane=(0, 1), cells_in=None):
+        self.plane = tuple(int(a) for a in plane)
+        self.points = np.asarray(points, float)
         self.cells = np.asarray(cells, np.int64)
         self.tips = np.asarray(tips, float).reshape(-1, 2)
         self.center = None if center is None else np.asarray(center, float).reshape(2)
-        self.centroids = cell_centroids(self.points, self.cells)
+        self.centroids = cell_centroids(self.points, self.cells, self.plane)
+        # the cells the probe watches (all by default): a 3D flaw's mid-plane slice
+        self.cells_in = None if cells_in is None else np.asarray(cells_in, bool).reshape(-1)
         self.n_first = int(n_first)
         self.behind = float(behind) if behind is not None else \
             float(crack_width) if crack_width else 5e-4
         if radius is None:
-            self.radius = [max(3e-3, 4.0 * local_cell_size(self.points, self.cells, t)) for t in self.tips]
+            self.radius = [max(3e-3, 4.0 * local_cell_size(self.points, self.cells, t,
+                                                           plane=self.plane))
+                           for t in self.tips]
         else:
             self.radius = [float(radius)] * len(self.tips)
         self.first_broken = np.full(len(self.cells), -1, np.int64)
@@ -229,11 +247,30 @@ class CrackTipProbe:
         sim = getattr(run, "sim", run)
         mesh = getattr(getattr(run, "scene", None), "mesh", None) or getattr(sim, "mesh", None)
         tips, crack = np.zeros((0, 2)), {}
-        # tips and initiation angles are in-plane measures: a 3D flaw has a front, no tips
-        if np.asarray(sim.points).shape[1] == 2:
+        points = np.asarray(sim.points)
+        if points.shape[1] == 2:
             tips = np.asarray(getattr(mesh, "tips", tips), float).reshape(-1, 2)
             crack = getattr(mesh, "crack", None) or {}
-        kw.setdefault("center", crack.get("center"))
+            center = crack.get("center")
+        else:
+            # a 3D flaw of geometry3d (in the x-z plane, loaded along z): its two tips in the
+            # mid-plane, seen in x-z like rock_tension's in x-y. A through flaw's front is the
+            # same along y, so every cell is watched; a penny flaw's only in a slice about
+            # its centre plane (a quarter of its radius, at least two cells thick)
+            crack = getattr(mesh, "crack", None) or {}
+            tips3 = np.asarray(getattr(mesh, "tips", np.zeros((0, 3))), float).reshape(-1, 3)
+            center = None
+            if crack.get("center") is not None and len(tips3):
+                kw.setdefault("plane", (0, 2))
+                tips = tips3[:, [0, 2]]
+                c3 = np.asarray(crack["center"], float)
+                center = c3[[0, 2]]
+                if crack.get("kind") == "penny":
+                    y = points[np.asarray(sim.cells)].mean(axis=1)[:, 1]
+                    size = float(np.median(_cell_sizes(points, sim.cells)))
+                    half = max(0.25 * float(crack.get("radius", 0.0)), 2.0 * size)
+                    kw.setdefault("cells_in", np.abs(y - c3[1]) <= half)
+        kw.setdefault("center", center)
         kw.setdefault("crack_width", crack.get("width"))
         return cls(sim.points, sim.cells, tips, **kw)
 
@@ -255,6 +292,8 @@ class CrackTipProbe:
         returns how many are new."""
         dmg = np.asarray(damage).reshape(-1)
         new = (dmg > 0) & (self.first_broken < 0)
+        if self.cells_in is not None:
+            new &= self.cells_in
         self.first_broken[new] = int(step)
         self.samples += 1
         self.last_step = int(step)
@@ -342,6 +381,8 @@ class CrackTipProbe:
         (e.g. ``sim.damage()`` at the end of a run): where the crack went, not only where
         it started."""
         cracked = np.asarray(damage, float).reshape(-1) >= min_damage
+        if self.cells_in is not None:
+            cracked &= self.cells_in
         return [path_angle(t, self.centroids, cracked, direction=d,
                            behind=self.behind if d is not None else 0.0)
                 for t, d in zip(self.tips, self.directions())]
@@ -354,4 +395,5 @@ class CrackTipProbe:
                 "samples": self.samples, "last_step": self.last_step,
                 "broken_cells": int((self.first_broken >= 0).sum()),
                 "center": None if self.center is None else self.center.tolist(),
+                "plane": "xyz"[self.plane[0]] + "-" + "xyz"[self.plane[1]],
                 "tips": self.tip_results()}

@@ -731,12 +731,18 @@ class Renderer3D:
     def _decorate(self, img, field, lo, hi, lut, n_cracked, caption):
         T = _text()
         if self.labels and self._label_row > self.tick_px:
-            x0 = self.panels["view"][0]
-            T.draw(img, f"crack surface: {n_cracked} cells", x0, self._label_row,
-                   self.tick_px)
+            # each label within its own panel (the view's used to run into the section's)
+            x0, x1 = self.panels["view"][:2]
             if self._sec:
-                T.draw(img, self._section_label(), self.panels["section"][0], self._label_row,
-                       self.tick_px)
+                x1 = self.panels["section"][0]
+            gap = self.tick_px // 2
+            self._label(T, img, (f"crack surface: {n_cracked} cells",
+                                 f"{n_cracked} cells cracked", f"{n_cracked} cracked"),
+                        x0, x1 - gap)
+            if self._sec:
+                s0, s1 = self.panels["section"][:2]
+                self._label(T, img, (self._section_label(), self._section_label(short="cut")),
+                            s0, max(s1, s0 + 1))
         if self._decor:
             draw_colorbar(img, field, lo, hi, lut, self._bar, self.tick_px, self.bar_title,
                           self.width, self.bar_band)
@@ -746,12 +752,26 @@ class Renderer3D:
             T.draw(img, str(caption), max(4, int(0.015 * self.width)),
                    int(round(self.cap_h * 0.72)), self.font_px)
 
-    def _section_label(self):
+    def _label(self, T, img, texts, x0, x1):
+        """Draw the first of ``texts`` (longest first) that fits between columns x0 and x1
+        at the tick font size, else the last one, smaller (down to 0.6 of it) until it fits."""
+        px = self.tick_px
+        for text in texts:
+            if x0 + T.mask(text, px)[0].shape[1] <= x1:
+                T.draw(img, text, x0, self._label_row, px)
+                return
+        text = texts[-1]
+        while px > max(6, int(0.6 * self.tick_px)) and x0 + T.mask(text, px)[0].shape[1] > x1:
+            px -= 1
+        T.draw(img, text, x0, self._label_row, px)
+
+    def _section_label(self, short=None):
+        """"section y = 25 mm" (``short``: another first word, e.g. "cut")."""
         sc = self._sec
         n = sc["normal"]
         ax = int(np.argmax(np.abs(n)))
         if abs(n[ax]) > 1 - 1e-9:
-            return f"section {'xyz'[ax]} = {sc['point'][ax] * 1e3:.4g} mm"
+            return f"{short or 'section'} {'xyz'[ax]} = {sc['point'][ax] * 1e3:.4g} mm"
         return "section normal (" + ", ".join(f"{c:.2f}" for c in n) + ")"
 
     def visible_cells(self) -> np.ndarray:
