@@ -7,8 +7,10 @@ For each regularization ("cell", the default, and "paper", Eq. 7 per bond as pri
 - the tip-only sequence at h = 2 mm (h_tip 0.7, 0.5, 0.35 mm);
 - the bulk strength (uniaxial_tension with the rock_tension material, no crack) over
   h = 4 ... 1 mm, against the material's strength f_t;
-- three_point_bending Case II over h_tip = 0.6, 0.45, 0.3, 0.15 mm: peak load and the
+- three_point_bending Case II over h_tip = 0.6, 0.45, 0.3, 0.15, 0.1 mm: peak load and the
   dissipated energy / (G_F x ligament);
+- the crack initiation angles at dips 30-90 on a fine tip mesh (h 2 mm, h_tip 0.35 mm)
+  against LEFM's maximum tangential stress kink (regularization "cell");
 and, for the default regularization at the default mesh, the loading rate, time step and
 precision one at a time. Each sequence gets a reference extrapolated from its three finest
 levels (Richardson with the observed order, where the differences shrink monotonically;
@@ -32,7 +34,12 @@ from .errors import InputError
 LEVELS = ((4e-3, 1.5e-3), (3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4), (1e-3, 3.5e-4))
 TIP_LEVELS = (7e-4, 5e-4, 3.5e-4)          # at h = 2 mm
 BULK_LEVELS = (4e-3, 3e-3, 2e-3, 1.5e-3, 1e-3)
-BEND_TIPS = (6e-4, 4.5e-4, 3e-4, 1.5e-4)
+BEND_TIPS = (6e-4, 4.5e-4, 3e-4, 1.5e-4, 1e-4)
+#: dips [deg] and (h, h_tip) [m] of the initiation-angle rows: a tip mesh fine enough that the
+#: first cracked cells resolve the slit's 0.5 mm end (at h_tip 1 mm a 3-cell fit resolves
+#: only ~10 deg)
+INIT_DIPS = (30.0, 45.0, 60.0, 75.0, 90.0)
+INIT_LEVEL = (2e-3, 3.5e-4)
 QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3), (4e-3, 1.5e-3))
 REGULARIZATIONS = ("cell", "paper")
 #: the two finest levels of a sequence within this of each other: "converged" (the
@@ -212,6 +219,7 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
         plan += [("bulk", reg, h) for h in ((8e-3, 6e-3, 4e-3) if quick else BULK_LEVELS)]
         plan += [("bend", reg, t) for t in ((1.5e-3, 1e-3) if quick else BEND_TIPS)]
     if not quick and "cell" in regs:
+        plan += [("rock", "cell", dip, *INIT_LEVEL, "dip") for dip in INIT_DIPS]
         d = levels[2]
         plan += [("knob", "cell", 90.0, d, dict(strain_rate=r), "f64", None, f"rate {r}")
                  for r in (0.4, 0.05)]
@@ -325,6 +333,7 @@ def _f(v, spec=".3g"):
 
 def _report(rows, seqs, quick):
     from .bench import _cpu_model
+    from .probes import _orientation, mts_angle
 
     L = ["# What accuracy costs: refinement sequences", "",
          f"Machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs"
@@ -346,7 +355,7 @@ def _report(rows, seqs, quick):
           "strain at peak | fracture [J] | init angle tips [deg] | path angle tips [deg] | "
           "balance | cells | wall [s] |", "|" + "---|" * 13]
     for r in rows:
-        if r["case"] != "rock_tension":
+        if r["case"] != "rock_tension" or r["sequence"] == "dip":
             continue
         L.append(f"| {r['regularization']} | {r['dip']:.0f} | {r['sequence']} | "
                  f"{r['h'] * 1e3:.1f} / {r['h_tip'] * 1e3:.2f} | {r['peak'] / 1e6:.4f} | "
@@ -355,6 +364,23 @@ def _report(rows, seqs, quick):
                  f"{_f(r['init_tip1'], '.1f')} / {_f(r['init_tip2'], '.1f')} | "
                  f"{_f(r['path_tip1'], '.1f')} / {_f(r['path_tip2'], '.1f')} | "
                  f"{r['energy_balance_error']:.1e} | {r['cells']} | {r['wall_s']:.1f} |")
+    init = [r for r in rows if r["case"] == "rock_tension" and r["sequence"] == "dip"]
+    if init:
+        L += ["", f"## Crack initiation angles against LEFM (h {init[0]['h'] * 1e3:.1f} mm, h_tip "
+              f"{init[0]['h_tip'] * 1e3:.2f} mm, regularization {init[0]['regularization']})", "",
+              "Initiation angle: the line through the first 6 cells that cracked within "
+              "max(3 mm, 4 h_tip) of each tip (ti_swdvib.probes); MTS: the maximum tangential "
+              "stress kink of a sharp crack, as an orientation from the horizontal.", "",
+              "| dip [deg] | MTS [deg] | initiation, tips [deg] | off MTS, tips [deg] | "
+              "path angle, tips [deg] | peak [MPa] | wall [s] |", "|" + "---|" * 7]
+        for r in sorted(init, key=lambda r: r["dip"]):
+            mts = mts_angle(r["dip"])["horizontal"]
+            off = [abs(_orientation(r[k] - mts)) if math.isfinite(r[k]) else math.nan
+                   for k in ("init_tip1", "init_tip2")]
+            L.append(f"| {r['dip']:.0f} | {mts:.1f} | {_f(r['init_tip1'], '.1f')} / "
+                     f"{_f(r['init_tip2'], '.1f')} | {_f(off[0], '.1f')} / {_f(off[1], '.1f')} | "
+                     f"{_f(r['path_tip1'], '.1f')} / {_f(r['path_tip2'], '.1f')} | "
+                     f"{r['peak'] / 1e6:.4f} | {r['wall_s']:.1f} |")
     L += ["", "(knob rows: error against the default mesh's run of the h sequence.)", "",
           "## Bulk strength (uniaxial_tension, rock_tension material, no crack)", "",
           "| regularization | h [mm] | peak [MPa] | peak / f_t | strain at peak | cells | "
