@@ -76,12 +76,12 @@ class Material:
               average over cells). None (default): isotropic with regularization "cell",
               cauchy-born with "paper", so the paper's model stays as printed. Tetrahedra
               use the Cauchy-Born calibration with the mesh-measured relaxation.
-    plastic_flow  "cell": a triangle yields as a whole (Rankine with linear hardening on
-              one plastic strain tensor per cell, its bonds and corners acting about it,
-              ``physics/flow.py``), with its yield at eps_y and its hardening set so that the
-              homogeneous uniaxial peak (f_t at its strain) is the bond law's; "bond": each
-              bond yields on its own (the paper's bond law). None (default): cell with
-              regularization "cell", bond with "paper". Tetrahedra: bond.
+    plastic_flow  "cell": a cell (triangle or tetrahedron) yields as a whole (Rankine with
+              linear hardening on one plastic strain tensor per cell, its bonds and corners
+              acting about it, ``physics/flow.py``), with its yield at eps_y and its
+              hardening set so that the homogeneous uniaxial peak (f_t at its strain) is the
+              bond law's; "bond": each bond yields on its own (the paper's bond law). None
+              (default): cell with regularization "cell", bond with "paper".
     """
 
     E: float

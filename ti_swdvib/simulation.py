@@ -91,7 +91,7 @@ class Simulation:
         # fields and compiled passes from the process's pool (compiled once per effect set,
         # precision and cell type; reused by later simulations whatever their mesh)
         n, m = len(self.points), len(self.cells)
-        # the calibration sets cell_flow only for triangles with plasticity
+        # the calibration sets cell_flow only with plasticity (triangles and tetrahedra)
         self.cell_flow = self.cell_softening and self.cal.cell_flow
         self._lease = pool.acquire(self.cell, n, m, self.effects, self.cell_softening,
                                    precision, self.real, assembly, self.cell_flow)
