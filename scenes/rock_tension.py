@@ -16,6 +16,7 @@ Parameters (name: default [unit] meaning):
     crack_length: 0.015 [m] pre-crack length
     dip: 90 [deg] angle between the pre-crack and the loading axis
     crack_width: 5e-4 [m] width of the pre-crack slit
+    crack_end: square [-] ends of the slit: square (two re-entrant corners each) or round (half circles)
     h: 2e-3 [m] far-field mesh size
     h_tip: 7e-4 [m] mesh size at the pre-crack tips
     refine_radius: 2.5e-3 [m] radius of the h_tip zone around each tip
@@ -46,7 +47,7 @@ Effects: angles, plasticity, fracture (+ damping in quasi-static mode).
 """
 
 from ti_swdvib.loading import edge_nodes
-from ti_swdvib.params import Real, validate
+from ti_swdvib.params import Choice, Real, validate
 from ti_swdvib.scene import (
     Scene, expected_time, loading_params, material_of, material_params, steady_loading,
     uniaxial_supports)
@@ -57,6 +58,8 @@ PARAMS = {
     "crack_length": (0.015, "m", "pre-crack length", Real(0.0, 10.0, open_lo=True)),
     "dip": (90.0, "deg", "angle between pre-crack and loading axis (90: perpendicular)", Real(0.0, 180.0)),
     "crack_width": (5e-4, "m", "pre-crack slit width", Real(0.0, 0.01, open_lo=True)),
+    "crack_end": ("square", "-", "ends of the slit: square (two re-entrant corners each) or round "
+                  "(half circles of diameter crack_width)", Choice("square", "round")),
     "h": (2e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (7e-4, "m", "mesh size at the pre-crack tips", Real(1e-5, 1.0)),
     "refine_radius": (2.5e-3, "m", "radius of the h_tip zone around each tip", Real(0.0, 1.0, open_lo=True)),
@@ -75,7 +78,8 @@ def build(**params) -> Scene:
     from ti_swdvib.geometry import slit_specimen
     W, H = p["width"], p["height"]
     mesh = slit_specimen(W, H, p["crack_length"], p["dip"], p["h"], crack_width=p["crack_width"],
-                         h_tip=min(p["h_tip"], p["h"]), refine_radius=p["refine_radius"])
+                         h_tip=min(p["h_tip"], p["h"]), refine_radius=p["refine_radius"],
+                         crack_end=p["crack_end"])
     mat = material_of(p)
     path, c, extra, loading = steady_loading(p, mat, H)
     X = mesh.points

@@ -2,7 +2,10 @@
 
 A 200 mm x 50 mm beam on two supports 180 mm apart (the bottom nodes within
 ``support_width``/2 of x = 10 mm and x = 190 mm, at least the nearest one, held in y; the
-left one also in x), with a central notch ``notch_depth`` deep cut up from the bottom. The
+left one also in x), with a central notch ``notch_depth`` deep cut up from the bottom,
+ending in a half circle (``notch_tip="round"``, a saw cut's end; "square" ends it flat in
+two re-entrant corners, whose singular stress makes the peak load move with the mesh at
+the corners: 99 / 92 / 105 / 100 kN at h_tip 0.45 / 0.3 / 0.15 / 0.1 mm). The
 top nodes within ``load_width``/2 of mid-span are pushed down at a steady rate.
 ``case=1``: no fracture energy (bonds drop at the peak, eps_f = eps_b); ``case=2``:
 G_F = 45 N/m, which needs cells below the crack-band limit (sqrt(area) < 0.58 mm, i.e. sides
@@ -23,6 +26,7 @@ Parameters (name: default [unit] meaning):
     span: 0.18 [m] distance between the supports
     notch_depth: 0.01 [m] notch depth
     notch_width: 1e-3 [m] notch width
+    notch_tip: round [-] end of the notch: round (a half circle of diameter notch_width) or square
     h: 5e-3 [m] far-field mesh size (coarse 1e-2, middle 5e-3, fine 2.5e-3)
     h_tip: 3e-4 [m] mesh size at the notch tip and along the ligament (a mesh-objective
         peak needs <= ~0.3 mm, see above; the crack band needs <= ~0.9 mm)
@@ -69,6 +73,8 @@ PARAMS = {
     "span": (0.18, "m", "distance between the supports", Real(0.0, 10.0, open_lo=True)),
     "notch_depth": (0.01, "m", "notch depth", Real(0.0, 10.0, open_lo=True)),
     "notch_width": (1e-3, "m", "notch width", Real(0.0, 0.1, open_lo=True)),
+    "notch_tip": ("round", "-", "end of the notch: round (a half circle of diameter notch_width) "
+                  "or square (two re-entrant corners)", Choice("round", "square")),
     "h": (5e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (3e-4, "m", "mesh size at the notch tip and along the ligament", Real(1e-5, 1.0)),
     **material_params(E=42.41e9, rho=2700.0, eps_y=1e-3, alpha=0.2),
@@ -98,7 +104,7 @@ def build(**params) -> Scene:
         from ti_swdvib.errors import InputError
         raise InputError("span", f"must be < length = {L:g} m (got {S:g})")
     mesh = notched_beam(L, H, p["notch_depth"], p["h"], notch_width=p["notch_width"],
-                        h_tip=min(p["h_tip"], p["h"]))
+                        notch_tip=p["notch_tip"], h_tip=min(p["h_tip"], p["h"]))
     mat = material_of(p, G_F=p["G_F"] if p["case"] == 2 else None)
     w1 = (math.pi / S) ** 2 * math.sqrt(mat.E * H ** 2 / (12.0 * mat.rho))
     path, c, extra, loading = steady_loading(p, mat, S, omega_1=w1)

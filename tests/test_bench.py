@@ -41,3 +41,35 @@ def test_richardson_recovers_a_known_limit():
     # not monotone: the finest value, no order
     ref, p = richardson([3.0, 2.0, 1.0], [1.0, 1.1, 1.05])
     assert ref == 1.05 and p != p
+
+
+def test_bench_accuracy_reruns_one_part_and_keeps_the_rest(tmp_path, capsys):
+    """``--cases bulk --regularization cell --keep CSV``: only the cell law's bulk strength
+    is run (the quick levels); the earlier file's other rows (here a bending row, and the
+    paper law's bulk row) are reported with it, its old cell bulk row is replaced."""
+    from pathlib import Path
+
+    from ti_swdvib.convergence import row_kind
+    measured = list(csv.DictReader(open(Path(__file__).parents[1] / "docs" / "accuracy.csv")))
+    bend = next(r for r in measured if r["case"] == "bending" and r["regularization"] == "cell")
+    bulk = [next(r for r in measured if r["case"] == "bulk_strength" and r["regularization"] == g)
+            for g in ("cell", "paper")]
+    bulk[0]["peak"] = "1.0"  # to be replaced
+    old = tmp_path / "old.csv"
+    with open(old, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(measured[0]))
+        w.writeheader()
+        for r in [bend] + bulk:
+            w.writerow(r)
+    out = tmp_path / "new"
+    assert main(["bench", "accuracy", "--quick", "--cases", "bulk", "--regularization", "cell",
+                 "--keep", str(old), "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "accuracy.csv")))
+    kinds = sorted((row_kind(r), r["regularization"]) for r in rows)
+    assert kinds == [("bend", "cell")] + [("bulk", "cell")] * 3 + [("bulk", "paper")]
+    new_bulk = [float(r["peak"]) for r in rows if r["case"] == "bulk_strength"
+                and r["regularization"] == "cell"]
+    assert min(new_bulk) > 3e6 and 1.0 not in new_bulk  # measured, not the old row
+    assert main(["bench", "accuracy", "--cases", "bulk", "bend2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: cases: must be among rock, bulk, bend, init, knob")

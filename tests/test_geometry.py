@@ -92,6 +92,38 @@ def test_slit_specimen_options():
     assert mean_edge(m, near) < 1.5 * 0.5e-3
 
 
+@pytest.mark.parametrize("dip", [90.0, 30.0])
+def test_slit_specimen_round_ends(dip):
+    """crack_end="round": each end inside is a half circle of diameter crack_width whose
+    apex is the tip (a mesh node); the area lost is (L - w) w + pi w^2 / 4 (less the
+    arcs' chords), and no node lies inside the slot."""
+    r = W_CRACK / 2
+    m = geo.slit_specimen(W, H, L_CRACK, dip, H_FAR, h_tip=1.5e-4, crack_end="round")
+    lost = W * H - m.areas().sum()
+    assert lost == pytest.approx((L_CRACK - W_CRACK) * W_CRACK + math.pi * r * r, rel=0.01)
+    assert lost < L_CRACK * W_CRACK
+    np.testing.assert_allclose(np.linalg.norm(m.tips[1] - m.tips[0]), L_CRACK, rtol=1e-12)
+    for tip in m.tips:
+        assert np.min(np.linalg.norm(m.points - tip, axis=1)) < 1e-12
+    d = math.radians(dip)
+    rel = m.points - [W / 2, H / 2]
+    along = rel @ [math.sin(d), math.cos(d)]
+    across = np.abs(rel @ [-math.cos(d), math.sin(d)])
+    a = L_CRACK / 2 - r
+    core = (np.abs(along) < a) & (across < r * (1 - 1e-6))
+    caps = np.hypot(np.abs(along) - a, across) < r * (1 - 1e-6)
+    assert not np.any(core | caps)
+    assert m.quality()["min_angle_deg"] > 20.0
+    assert_compact(m)
+    # an edge crack rounds only its end inside
+    e = geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, center=(0.005, 0.05), crack_end="round")
+    assert W * H - e.areas().sum() == pytest.approx((0.0125 - r) * W_CRACK + 0.5 * math.pi * r * r,
+                                                    rel=0.01)
+    with pytest.raises(InputError) as exc:
+        geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, crack_end="sharp")
+    assert exc.value.field == "crack_end"
+
+
 def test_edge_crack():
     # centre 5 mm from the left side, horizontal: slit from x = -2.5 mm to 12.5 mm
     m = geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, center=(0.005, 0.05))
@@ -213,6 +245,28 @@ def test_notched_beam():
     assert ligament.sum() >= 20
     assert mean_edge(m, ligament) < 0.5 * mean_edge(m, far)
     assert mean_edge(m, ligament) < 1.5 * h / 4
+
+
+def test_notched_beam_round_tip():
+    """A round notch ends in a half circle of diameter notch_width with its apex at the notch
+    depth: the area lost is the rectangle below the circle's centre and the half disc, the
+    apex is a node, and no node lies inside the notch."""
+    L, D, NOTCH, NW, h = 0.2, 0.05, 0.01, 1e-3, 5e-3
+    r = NW / 2
+    m = geo.notched_beam(L, D, NOTCH, h, notch_width=NW, h_tip=2e-4, notch_tip="round")
+    # the arc is polygonal: its chords cut off less than the half disc (0.2 % at 8 segments)
+    lost = L * D - m.areas().sum()
+    assert lost == pytest.approx(NW * (NOTCH - r) + 0.5 * np.pi * r * r, rel=0.01)
+    assert lost < NW * NOTCH  # less than the square notch
+    X = m.points
+    assert np.min(np.hypot(X[:, 0] - L / 2, X[:, 1] - NOTCH)) < 1e-12  # apex
+    inside = (np.hypot(X[:, 0] - L / 2, X[:, 1] - (NOTCH - r)) < r * (1 - 1e-6)) | \
+        ((np.abs(X[:, 0] - L / 2) < r * (1 - 1e-6)) & (X[:, 1] < NOTCH - r))
+    assert not inside.any()
+    assert m.quality()["min_angle_deg"] > 20.0
+    with pytest.raises(InputError) as exc:
+        geo.notched_beam(L, D, NOTCH, h, notch_tip="pointed")
+    assert exc.value.field == "notch_tip"
 
 
 @pytest.mark.parametrize(

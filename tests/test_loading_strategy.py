@@ -21,14 +21,14 @@ def test_rock_tension_default_rate_is_quasi_static():
 
 @pytest.mark.slow
 def test_three_point_bending_mesh_objectivity():
-    """Case II peak load between h_tip 0.3 and 0.15 mm. Measured with regularization "cell"
-    and its defaults (isotropic fit, cell flow): Case II 92.4 vs 105.2 kN (-12.1 % of the
-    finer; it was 94.1 vs 99.5 kN, 5.4 %, with the Cauchy-Born calibration and bond flow:
-    the issue's 5 % is not met), Case I 85.4 vs 95.0 kN (10.2 %); 3199 and 5497 cells, ~3 min for the four runs (the paper's law: Case II
-    137.5 vs 127.8 kN, 7.6 %; Case I 140.4 vs 109.6 kN, 28 %)."""
+    """Case II peak load between h_tip 0.3 and 0.15 mm, the round notch (the default).
+    Measured with regularization "cell" and its defaults (isotropic fit, cell flow): Case II
+    94.5 vs 97.0 kN (-2.5 % of the finer); Case I 85.5 vs 74.6 kN (14.7 %, no fracture
+    energy: not expected to converge); 2 min for the four runs. With the square notch it was 92.4 vs 105.2 kN (12.1 %): its
+    re-entrant corners' singular stress makes the peak move with the cells at the corners."""
     meshes = [dict(h=5e-3, h_tip=0.3e-3), dict(h=5e-3, h_tip=0.15e-3)]
     p = {c: [peak("three_point_bending", case=c, drop=0.7, **m)["peak_load"] for m in meshes]
          for c in (1, 2)}
     d = {c: abs(p[c][0] / p[c][1] - 1) for c in p}
     print(p, d)
-    assert d[2] < 0.15, (p, d)
+    assert d[2] < 0.05, (p, d)

@@ -97,15 +97,18 @@ def test_precracked_plate_residual_strain_matches_the_bonds():
     assert s["energy_balance_error"] < 0.02
 
 
-def test_three_point_bending_case2_coarse():
-    run = load_scene("three_point_bending", case=2, h=10e-3, h_tip=0.6e-3, drop=0.7, quiet=True)
+@pytest.mark.parametrize("notch_tip, pin", [("round", 122669.3), ("square", 127955.6)])
+def test_three_point_bending_case2_coarse(notch_tip, pin):
+    """Measured, regularization cell; the round notch is the default (square: 132935 N with
+    the Cauchy-Born calibration and bond flow)."""
+    run = load_scene("three_point_bending", case=2, h=10e-3, h_tip=0.6e-3, drop=0.7, quiet=True,
+                     notch_tip=notch_tip)
     reason = run.run(progress=False)
     s = run.summary()
     assert "post-peak drop" in reason
     assert s["ligament_cells_over_crack_band_limit"] == 0
     assert s["deflection_at_peak"] > 0
-    # measured, regularization cell (132935 N with the Cauchy-Born calibration and bond flow)
-    assert s["peak_load"] == pytest.approx(127955.6, rel=1e-5)
+    assert s["peak_load"] == pytest.approx(pin, rel=1e-5)
     assert set(("load", "deflection")) <= set(run.history)
 
 

@@ -81,9 +81,12 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--regularization", nargs="+", default=["cell", "paper"],
                    choices=("cell", "paper"),
                    help="accuracy: the regularizations to run (default both)")
+    b.add_argument("--cases", nargs="+", default=None, metavar="CASE",
+                   help="accuracy: the parts to run, of rock (rock_tension's sequences), bulk, "
+                        "bend, init (initiation angles over dips), knob (default all)")
     b.add_argument("--keep", default=None, metavar="CSV",
-                   help="accuracy: report the rows of the other regularizations from this "
-                        "earlier accuracy.csv with the new ones")
+                   help="accuracy: report the rows not run (other regularizations or cases) "
+                        "from this earlier accuracy.csv with the new ones")
     from .sweep import add_parser as add_sweep_parser
     add_sweep_parser(sub)
     rs = sub.add_parser("resume", help="continue a run from its last checkpoint")
@@ -301,8 +304,9 @@ def main(argv=None) -> int:
                             sizes=tuple(args.cells) if args.cells else None,
                             precisions=tuple(args.precision))
             else:
+                from .convergence import CASES
                 bench.accuracy(out, quick=args.quick, regularizations=args.regularization,
-                               keep=args.keep)
+                               keep=args.keep, cases=tuple(args.cases or CASES))
             print(f"results in {out}")
             return 0
         ap.print_help()

@@ -42,6 +42,9 @@ INIT_DIPS = (30.0, 45.0, 60.0, 75.0, 90.0)
 INIT_LEVEL = (2e-3, 3.5e-4)
 QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3), (4e-3, 1.5e-3))
 REGULARIZATIONS = ("cell", "paper")
+#: the parts of the bench: rock_tension's refinement sequences, the bulk strength, bending,
+#: the initiation angles over dips, the knobs (rate, dt, f32)
+CASES = ("rock", "bulk", "bend", "init", "knob")
 #: the two finest levels of a sequence within this of each other: "converged" (the
 #: lattice's cell-level onset scatters a peak by +-2-3 % from mesh to mesh without a trend,
 #: so 2 % would call noise a trend; the issue's own objectivity target is 5 %)
@@ -191,22 +194,39 @@ def _read_rows(path):
         return [{k: _typed(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
 
 
+def row_kind(row) -> str:
+    """Which part of the bench (CASES) an accuracy.csv row belongs to."""
+    if row["case"] == "bulk_strength":
+        return "bulk"
+    if row["case"] == "bending":
+        return "bend"
+    seq = str(row["sequence"])
+    return "init" if seq == "dip" else "knob" if seq.startswith("knob") else "rock"
+
+
 def accuracy(out: str, quick: bool = False, progress: bool = True,
-             regularizations=REGULARIZATIONS, keep: str | None = None) -> list[dict]:
+             regularizations=REGULARIZATIONS, keep: str | None = None,
+             cases=CASES) -> list[dict]:
     """Run the refinement sequences and the knobs; writes accuracy.csv, accuracy.png and
-    REPORT.md into ``out``. Returns the rows. ``regularizations``: the ones to run; ``keep``:
-    an earlier accuracy.csv whose rows of the other regularizations are reported with the
-    new ones (a law changed, the other's figures still stand)."""
+    REPORT.md into ``out``. Returns the rows. ``regularizations`` and ``cases`` (of CASES):
+    the ones to run; ``keep``: an earlier accuracy.csv whose other rows are reported with
+    the new ones (a scene or a law changed, the other figures still stand)."""
     regs = tuple(regularizations)
     bad = [r for r in regs if r not in REGULARIZATIONS] or ([] if regs else ["none"])
     if bad:
         raise InputError("regularization", f"must be among {', '.join(REGULARIZATIONS)} "
                          f"(got {', '.join(map(str, bad))})")
+    cases = tuple(cases)
+    bad = [c for c in cases if c not in CASES] or ([] if cases else ["none"])
+    if bad:
+        raise InputError("cases", f"must be among {', '.join(CASES)} "
+                         f"(got {', '.join(map(str, bad))})")
     kept = []
     if keep is not None:
         if not os.path.isfile(keep):
             raise InputError("keep", f"no such accuracy.csv: {keep}")
-        kept = [r for r in _read_rows(keep) if r.get("regularization") not in regs]
+        kept = [r for r in _read_rows(keep)
+                if r.get("regularization") not in regs or row_kind(r) not in cases]
     os.makedirs(out, exist_ok=True)
     levels = QUICK_LEVELS if quick else LEVELS
     dips = (90.0,) if quick else (45.0, 90.0)
@@ -225,6 +245,9 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
                  for r in (0.4, 0.05)]
         plan += [("knob", "cell", 90.0, d, {}, "f64", 0.5, "dt 0.5"),
                  ("knob", "cell", 90.0, d, {}, "f32", None, "f32")]
+    # the initiation angles are rock_tension runs of their own sequence "dip"
+    plan = [item for item in plan
+            if ("init" if item[0] == "rock" and item[-1] == "dip" else item[0]) in cases]
     rows = []
     for i, item in enumerate(plan):
         kind = item[0]

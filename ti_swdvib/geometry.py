@@ -220,11 +220,13 @@ def _box_distance(p: np.ndarray, width: float, height: float) -> float:
 
 def slit_specimen(width: float, height: float, crack_length: float, dip: float, h: float, *,
                   crack_width: float = 5e-4, center=None, h_tip: float | None = None,
-                  refine_radius: float | None = None) -> Mesh:
+                  refine_radius: float | None = None, crack_end: str = "square") -> Mesh:
     """Rectangular specimen ``[0, width] x [0, height]`` with a straight pre-crack slit.
 
-    The slit is a thin rectangle (``crack_length`` x ``crack_width``, square
-    ends) cut out of the plate.  ``dip`` [deg] is the angle between the crack
+    The slit is a thin rectangle (``crack_length`` x ``crack_width``) cut out of the
+    plate, its ends inside square (``crack_end="square"``: two re-entrant corners each)
+    or half circles of diameter ``crack_width`` whose apexes are the tips
+    (``crack_end="round"``, a saw cut's ends; the apex is a mesh node).  ``dip`` [deg] is the angle between the crack
     and the loading axis y: 90 gives a horizontal crack, 0 a vertical one; the
     crack direction is ``(sin(dip), cos(dip))``.  ``center`` (default: the
     specimen centre) must lie inside the specimen.  A slit end on or beyond
@@ -235,8 +237,8 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
     Sizes [m]: ``h`` far field, ``h_tip`` (default h/4) within
     ``refine_radius`` (default 2*h_tip) of each tip inside the specimen.
 
-    The returned mesh has ``tips`` (k, 2): the centres of the slit ends that lie
-    inside the specimen (k = 2 for an interior crack, 1 for an edge crack), and
+    The returned mesh has ``tips`` (k, 2): the centres of the slit ends (the apexes of
+    round ones) that lie inside the specimen (k = 2 for an interior crack, 1 for an edge crack), and
     ``crack = dict(center, direction, length, width, dip, ends)`` where
     ``ends`` (2, 2) holds both slit-end centres.
     """
@@ -251,6 +253,8 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
 
     if not -180.0 <= dip <= 180.0:
         raise InputError("dip", f"must be between -180 and 180 degrees (got {dip:g})")
+    if crack_end not in ("square", "round"):
+        raise InputError("crack_end", f"must be 'square' or 'round' (got {crack_end!r})")
     if crack_width >= crack_length:
         raise InputError("crack_width", f"must be < crack_length = {crack_length:g} m (got {crack_width:g})")
     if crack_width >= min(width, height):
@@ -293,7 +297,8 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
         plate = occ.addRectangle(0.0, 0.0, 0.0, width, height)
         # Slit built along +x around the origin, then turned to the crack direction
         # (angle from +x is 90 - dip) and moved to its centre.
-        slit = occ.addRectangle(-back, -0.5 * crack_width, 0.0, back + front, crack_width)
+        slit = _slot(occ, back, front, 0.5 * crack_width,
+                     crack_end == "round" and inside[0], crack_end == "round" and inside[1])
         occ.rotate([(2, slit)], 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, math.radians(90.0 - dip))
         occ.translate([(2, slit)], float(c[0]), float(c[1]), 0.0)
         result, _ = occ.cut([(2, plate)], [(2, slit)])
@@ -319,6 +324,34 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
     return mesh
 
 
+def _slot(occ, back: float, front: float, r: float, round_back: bool, round_front: bool) -> int:
+    """OCC surface of a slit along x from -back to +front, 2 r wide; a round end is a half
+    circle of radius r with its apex at the end (drawn as two quarter arcs, so the apex is
+    a corner of the cut: a mesh node)."""
+    if not (round_back or round_front):
+        return occ.addRectangle(-back, -r, 0.0, back + front, 2.0 * r)
+    p = occ.addPoint
+    lines = []
+    a = front - r if round_front else front
+    b = -back + r if round_back else -back
+    p0, p1 = p(b, -r, 0.0), p(a, -r, 0.0)
+    lines.append(occ.addLine(p0, p1))
+    if round_front:
+        c, apex, p2 = p(a, 0.0, 0.0), p(front, 0.0, 0.0), p(a, r, 0.0)
+        lines += [occ.addCircleArc(p1, c, apex), occ.addCircleArc(apex, c, p2)]
+    else:
+        p2 = p(a, r, 0.0)
+        lines.append(occ.addLine(p1, p2))
+    p3 = p(b, r, 0.0)
+    lines.append(occ.addLine(p2, p3))
+    if round_back:
+        c, apex = p(b, 0.0, 0.0), p(-back, 0.0, 0.0)
+        lines += [occ.addCircleArc(p3, c, apex), occ.addCircleArc(apex, c, p0)]
+    else:
+        lines.append(occ.addLine(p3, p0))
+    return occ.addPlaneSurface([occ.addCurveLoop(lines)])
+
+
 def plate_with_central_crack(width: float, height: float, crack_length: float, h: float, *,
                              crack_width: float = 5e-4, h_tip: float | None = None) -> Mesh:
     """Plate ``[0, width] x [0, height]`` [m] with a central horizontal slit (dip = 90 deg).
@@ -329,11 +362,14 @@ def plate_with_central_crack(width: float, height: float, crack_length: float, h
 
 
 def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
-                 notch_width: float = 1e-3, h_tip: float | None = None) -> Mesh:
+                 notch_width: float = 1e-3, h_tip: float | None = None,
+                 notch_tip: str = "square") -> Mesh:
     """Beam ``[0, length] x [0, height]`` [m] with a central notch cut up from the bottom.
 
-    The notch is a ``notch_width`` x ``notch_depth`` rectangle centred at
-    ``x = length / 2``.  Sizes [m]: ``h`` far field, ``h_tip`` (default h/4)
+    The notch is ``notch_width`` wide and ``notch_depth`` deep, centred at
+    ``x = length / 2``; ``notch_tip`` "square" ends it flat (two re-entrant corners),
+    "round" in a half circle of diameter ``notch_width`` (a saw cut's end) whose apex is at
+    ``notch_depth``.  Sizes [m]: ``h`` far field, ``h_tip`` (default h/4)
     at the notch tip and along the ligament above it (the expected crack path).
 
     The returned mesh has ``tips = [[length / 2, notch_depth]]`` and
@@ -353,6 +389,11 @@ def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
                                         f"(got {notch_depth:g} of height {height:g} m)")
     if notch_width >= length:
         raise InputError("notch_width", f"must be < length = {length:g} m (got {notch_width:g})")
+    if notch_tip not in ("square", "round"):
+        raise InputError("notch_tip", f"must be 'square' or 'round' (got {notch_tip!r})")
+    if notch_tip == "round" and 0.5 * notch_width > notch_depth:
+        raise InputError("notch_width", f"must be <= 2 notch_depth = {2 * notch_depth:g} m for a "
+                                        f"round notch tip (got {notch_width:g})")
     _check_cell_count(length * height, h)
 
     xc = 0.5 * length
@@ -364,7 +405,21 @@ def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
         beam = occ.addRectangle(0.0, 0.0, 0.0, length, height)
         # The notch tool sticks out below the beam so no edges coincide in the cut.
         below = max(notch_depth, notch_width)
-        notch = occ.addRectangle(xc - 0.5 * notch_width, -below, 0.0, notch_width, notch_depth + below)
+        if notch_tip == "square":
+            notch = occ.addRectangle(xc - 0.5 * notch_width, -below, 0.0, notch_width,
+                                     notch_depth + below)
+        else:
+            # two quarter arcs, so that the apex is a corner of the cut (a mesh node)
+            r = 0.5 * notch_width
+            yc = notch_depth - r
+            pts = [occ.addPoint(x, y, 0.0) for x, y in
+                   ((xc - r, -below), (xc + r, -below), (xc + r, yc), (xc, notch_depth),
+                    (xc - r, yc))]
+            centre = occ.addPoint(xc, yc, 0.0)
+            lines = [occ.addLine(pts[0], pts[1]), occ.addLine(pts[1], pts[2]),
+                     occ.addCircleArc(pts[2], centre, pts[3]),
+                     occ.addCircleArc(pts[3], centre, pts[4]), occ.addLine(pts[4], pts[0])]
+            notch = occ.addPlaneSurface([occ.addCurveLoop(lines)])
         result, _ = occ.cut([(2, beam)], [(2, notch)])
         if len([t for d, t in result if d == 2]) != 1:
             raise MeshError(f"notch cut gave {len(result)} surfaces, expected 1", field="geometry")

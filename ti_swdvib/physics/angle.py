@@ -74,22 +74,9 @@ def corner_forces(a, b, torque, inv_a2, inv_b2):
 
 
 @ti.func
-def corner_angle_3d(a, b):
-    """Angle [rad] in [0, pi] between edges a and b of a tetrahedron's corner,
-    atan2(|a x b|, a . b) (accurate at every angle, unlike acos), and the unit normal
-    (a x b)/|a x b| (zero for collinear edges) that its gradient needs."""
-    c = a.cross(b)
-    s = c.norm()
-    n = c * 0.0
-    if s > 0.0:
-        n = c / s
-    return ti.atan2(s, a.dot(b)), n
-
-
-@ti.func
 def corner_forces_3d(a, b, n, torque, inv_a2, inv_b2):
     """Forces on the far ends J (of a) and K (of b) of a 3D corner carrying lambda dtheta,
-    with n the unit normal of a x b (corner_angle_3d) and inv_a2 = 1/|a|^2, inv_b2 =
+    with n the unit normal of a x b (corner_delta_3d) and inv_a2 = 1/|a|^2, inv_b2 =
     1/|b|^2 [1/m^2]: d theta/d x_J = (a x n)/|a|^2, d theta/d x_K = (n x b)/|b|^2 (no
     1/sin theta); the corner node I takes minus their sum. Collinear edges (n = 0) carry
     no torque: the unsigned angle has a kink there."""
@@ -100,12 +87,18 @@ def corner_forces_3d(a, b, n, torque, inv_a2, inv_b2):
 
 @ti.func
 def corner_delta_3d(a, b, a0, b0):
-    """theta - theta0 [rad] of a tetrahedron's corner (current edges a, b; reference a0,
-    b0), with theta = atan2(|a x b|, a . b) in [0, pi]: atan2 of s d0 - d s0 over
-    d d0 + s s0 (s = |a x b|, d = a . b), one atan2 and no stored theta0, like
-    corner_delta in 2D."""
-    s = a.cross(b).norm()
+    """(theta - theta0 [rad], unit normal (a x b) / |a x b|) of a tetrahedron's corner
+    (current edges a, b; reference a0, b0), with theta = atan2(|a x b|, a . b) in [0, pi]
+    (accurate at every angle, unlike acos): atan2 of s d0 - d s0 over d d0 + s s0
+    (s = |a x b|, d = a . b), one atan2 and no stored theta0, like corner_delta in 2D. The
+    normal (zero for collinear edges) is what the corner's forces need (corner_forces_3d),
+    so its cross product is taken once."""
+    c = a.cross(b)
+    s = c.norm()
+    n = c * 0.0
+    if s > 0.0:
+        n = c / s
     d = a.dot(b)
     s0 = a0.cross(b0).norm()
     d0 = a0.dot(b0)
-    return small_atan2(s * d0 - d * s0, d * d0 + s * s0)
+    return small_atan2(s * d0 - d * s0, d * d0 + s * s0), n

@@ -65,14 +65,12 @@ def rotation(d, P00, P11, P01):
 
 
 @ti.func
-def tensor_of_3d(Xr, p, bond_nodes: ti.template()):
+def tensor_of_3d(Xr, Gi, p, bond_nodes: ti.template()):
     """The plastic strain tensor (3 x 3) [-] of a tetrahedron (reference positions Xr
-    relative to node 0, NV x 3) whose six bonds have the plastic strains p: sum_e p_e D_e
-    (module docstring)."""
-    Dm = ti.Matrix.cols([Xr[1, :], Xr[2, :], Xr[3, :]])
-    Gi = Dm.inverse()  # row a - 1: grad N_a, a = 1..3
+    relative to node 0, NV x 3; Gi = [X1 X2 X3]^-1, row a - 1: grad N_a, a = 1..3) whose six
+    bonds have the plastic strains p: sum_e p_e D_e (module docstring)."""
     g = ti.Matrix.rows([-(Gi[0, :] + Gi[1, :] + Gi[2, :]), Gi[0, :], Gi[1, :], Gi[2, :]])
-    P = 0.0 * Dm
+    P = 0.0 * Gi
     for e in ti.static(range(6)):
         i, j = ti.static(bond_nodes[e])
         d = Xr[j, :] - Xr[i, :]

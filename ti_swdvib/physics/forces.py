@@ -8,13 +8,14 @@ variant (``assembly="atomic"``) is kept only to measure against.
 import taichi as ti
 
 from ..state import PRESCRIBED, FieldSet, bind_fields, finite
-from .angle import (corner_angle_3d, corner_delta, corner_delta_3d, corner_forces,
+from .angle import (corner_delta, corner_delta_3d, corner_forces,
                     corner_forces_3d, edge_rotation, wrap_angle)
 from .bond import bond_dissipation, bond_update
 from .flow import (along, along_3d, corner_change_3d, rotation, tensor_of, tensor_of_3d,
                    yield_step)
-from .softening import (closure, equivalent_strain, equivalent_strain_3d, green_strain,
-                        green_strain_3d, rankine, rankine_3d, softening_factor, width_across)
+from .softening import (closure, green_strain, green_strain_3d, rankine, rankine_3d,
+                        rankine_bound_3d, reference_inverse_3d, softening_factor,
+                        width_across)
 
 
 #: the material constants the passes read at run time (ForcePass.law), so one compiled
@@ -95,8 +96,9 @@ class ForcePass:
     @ti.func
     def _kinematics(self, c, nid, previous: ti.template()):
         """Cell c now: node positions relative to its node 0 (NV x dim) [m], bond lengths
-        and strains (NB), with angles the corner angle changes (NC) [rad], and the
-        reference positions and displacements relative to node 0 (NV x dim) [m].
+        and strains (NB), with angles the corner angle changes (NC) [rad], the reference
+        positions and displacements relative to node 0 (NV x dim) [m], and of tetrahedra
+        the unit normals of the corners' planes (NC x 3; triangles: unused zeros).
         ``previous``: at the previous step's displacements u - dt v instead (the drift of
         the step just taken undone; prescribed nodes have v = du / dt too).
 
@@ -137,6 +139,7 @@ class ForcePass:
             else:
                 eps[e] = (l[e] - l0[e]) / l0[e]
         dth = ti.Vector.zero(self.real, self.NC)
+        nrm = ti.Matrix.zero(self.real, self.NC, self.dim)
         if ti.static(self.angles):
             if ti.static(precise):
                 for ci in ti.static(range(self.NC)):
@@ -148,7 +151,9 @@ class ForcePass:
                     a, b = x[J, :] - x[I, :], x[K, :] - x[I, :]
                     a0, b0 = Xr[J, :] - Xr[I, :], Xr[K, :] - Xr[I, :]
                     if ti.static(self.dim == 3):
-                        dth[ci] = corner_delta_3d(a, b, a0, b0)
+                        d_c, n_c = corner_delta_3d(a, b, a0, b0)
+                        dth[ci] = d_c
+                        nrm[ci, :] = n_c
                     elif ti.static(ci == 2):
                         # a triangle that keeps its orientation keeps its angle sum (pi)
                         if x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0] > 0.0:
@@ -157,18 +162,59 @@ class ForcePass:
                             dth[ci] = corner_delta(a, b, a0, b0)
                     else:
                         dth[ci] = corner_delta(a, b, a0, b0)
-        return x, l, eps, dth, Xr, ur
+        return x, l, eps, dth, Xr, ur, nrm
 
-    # -- cell flow: the plastic strain tensor P is (P00, P11, P01) of a triangle, the 3 x 3
-    # matrix of a tetrahedron (physics/flow.py)
+    # -- strain tensors (the Green strain E, the plastic strain P) are (T00, T11, T01) of a
+    # triangle, the 3 x 3 matrix of a tetrahedron (physics/softening.py, physics/flow.py)
     @ti.func
-    def _tensor(self, Xr, ep):
+    def _reference_inverse(self, Xr):
+        """Tetrahedra: [X1 X2 X3]^-1 [1/m] (rows: grad N_1..3), once per cell and step for
+        its Green strain and plastic tensor; triangles do without (a zero, compiled out)."""
+        Gi = ti.Matrix.zero(self.real, self.dim, self.dim)
+        if ti.static(self.dim == 3 and self.cell_softening):
+            Gi = reference_inverse_3d(Xr)
+        return Gi
+
+    @ti.func
+    def _green(self, Xr, ur, Gi):
+        """The cell's Green strain tensor [-] (Gi: _reference_inverse)."""
+        if ti.static(self.dim == 2):
+            E00, E11, E01 = green_strain(Xr, ur)
+            return ti.Vector([E00, E11, E01])
+        else:
+            return green_strain_3d(Gi, ur)
+
+    @ti.func
+    def _rankine(self, E):
+        """Equivalent strain [-] and principal direction of the strain tensor E: the largest
+        principal stress of the isotropic response to E, over E' (physics/softening.py)."""
+        if ti.static(self.dim == 2):
+            return rankine(E[0], E[1], E[2], self._c("c_tr"), self._c("c_1"))
+        else:
+            return rankine_3d(E, self._c("c_tr"), self._c("c_1"))
+
+    @ti.func
+    def _rankine_past(self, E, floor):
+        """_rankine(E) where its equivalent strain may pass ``floor``; elsewhere (an upper
+        bound of it, at most floor; no direction). The decisions taken on it are the same,
+        and tetrahedra, most of which are far below every threshold, skip the eigen solve."""
+        k, n = 0.0 * floor, ti.Vector.zero(self.real, self.dim)
+        if ti.static(self.dim == 2):
+            k, n = self._rankine(E)
+        else:
+            k = rankine_bound_3d(E, self._c("c_tr"), self._c("c_1"))
+            if k > floor:
+                k, n = self._rankine(E)
+        return k, n
+
+    @ti.func
+    def _tensor(self, Xr, Gi, ep):
         """The plastic strain tensor of a cell whose bonds have the plastic strains ep."""
         if ti.static(self.dim == 2):
             P00, P11, P01 = tensor_of(Xr, ep, self.bond_nodes)
             return ti.Vector([P00, P11, P01])
         else:
-            return tensor_of_3d(Xr, ep, self.bond_nodes)
+            return tensor_of_3d(Xr, Gi, ep, self.bond_nodes)
 
     @ti.func
     def _zero_tensor(self):
@@ -194,15 +240,6 @@ class ForcePass:
             return along_3d(d, P)
 
     @ti.func
-    def _elastic_rankine(self, Xr, ur, P):
-        """Equivalent strain and principal direction of the elastic Green strain E - P."""
-        if ti.static(self.dim == 2):
-            E00, E11, E01 = green_strain(Xr, ur)
-            return rankine(E00 - P[0], E11 - P[1], E01 - P[2], self._c("c_tr"), self._c("c_1"))
-        else:
-            return rankine_3d(green_strain_3d(Xr, ur) - P, self._c("c_tr"), self._c("c_1"))
-
-    @ti.func
     def _plastic_parts(self, Xr, P):
         """The plastic angle change (NC) [rad] the strain tensor P gives each corner:
         triangles, the rotation of its edge I->K less that of I->J; tetrahedra, the
@@ -222,28 +259,24 @@ class ForcePass:
         return dthp
 
     @ti.func
-    def _plastic_angles(self, Xr, ep):
-        """Cell flow: the plastic angle changes (NC) [rad] of a cell whose bonds have the
-        plastic strains ep (NB), through its plastic strain tensor."""
-        return self._plastic_parts(Xr, self._tensor(Xr, ep))
-
-    @ti.func
-    def _flow(self, c, alive, Xr, ur, eps, dths, ep, yielded, k_total, n_total):
+    def _flow(self, c, alive, Xr, eps, dths, ep, P, dthp, yielded, E, k_total, n_total):
         """Cell flow of cell c this step: (bond plastic strains (NB), hardening variable,
-        dgamma, dissipated work [J]). A cell that has not yielded has Ee = E: its equivalent
-        strain is the softening's (k_total, n_total), so only yielded cells recover their
-        plastic tensor. The work is dgamma (s - dgamma S / 2), s the force of the cell's
-        bonds and corners conjugate to the flow n n before it and S its stiffness (s falls
-        linearly with dgamma, so the trapezoid is exact)."""
+        dgamma, dissipated work [J], plastic angle changes (NC) [rad]) from its plastic
+        tensor P and its corners' plastic angle changes dthp before the step and its Green
+        strain E. A cell that has not yielded has Ee = E: its equivalent strain is the
+        softening's (k_total, n_total). The flow adds dgamma n n to P, so it adds dgamma
+        times the corner changes of n n to dthp (linear in P). The work is
+        dgamma (s - dgamma S / 2), s the force of the cell's bonds and corners conjugate to
+        the flow n n before it and S its stiffness (s falls linearly with dgamma, so the
+        trapezoid is exact)."""
         k, n = k_total, n_total
-        P = self._zero_tensor()
         if yielded:
-            P = self._tensor(Xr, ep)
-            k, n = self._elastic_rankine(Xr, ur, P)
+            k, n = self._rankine(E - P)
         gam = self.gamma_p[c]
         dg = yield_step(k, gam, self._c("eps_y"), self._c("h_p"), self._c("c_tr"),
                         self._c("c_1"))
         out = ep
+        dthp_out = dthp
         work = 0.0 * dg
         if dg > 0.0:
             k_, l0 = self.k[c], self.l0[c]
@@ -259,28 +292,30 @@ class ForcePass:
                 out[e] = ep[e] + dg * pn
             if ti.static(self.angles):
                 lam = self.lam[c]
-                dthp = self._plastic_parts(Xr, P)
                 gn = self._plastic_parts(Xr, N)
                 for ci in ti.static(range(self.NC)):
                     if alive & ti.static(1 << (self.NB + ci)) != 0:
                         lc = self._corner_stiffness(lam, ci)
                         s += lc * (dths[ci] - dthp[ci]) * gn[ci]
                         S += lc * gn[ci] * gn[ci]
+                dthp_out = dthp + dg * gn
             work = dg * (s - 0.5 * dg * S)
-        return out, gam + dg, dg, work
+        return out, gam + dg, dg, work, dthp_out
 
     @ti.func
-    def _softening(self, c, alive, Xr, ur, update: ti.template()):
+    def _softening(self, c, alive, Xr, ur, Gi, update: ti.template()):
         """Cell softening state of cell c: (1 - D now, 1 - D before this pass, kappa,
         whether kappa grew, alive with the softening bit, and with ``update`` the
-        equivalent strain now and its principal direction). Past kappa0 for the first time
-        the cell's kappa_f is fixed from its width across the principal direction."""
+        equivalent strain now, its principal direction and the Green strain tensor; Gi:
+        _reference_inverse). Past kappa0 for the first time the cell's kappa_f is fixed
+        from its width across the principal direction."""
         om = 1.0 + 0.0 * self.l0[c][0]
         om_old = om
         kap_old = 0.0 * om
         kap = kap_old
         grew = False
         k_now, n = 0.0 * om, ti.Vector.zero(self.real, self.dim)
+        E = self._zero_tensor()
         soft_bit = ti.static(self.softening_bit)
         if alive & ti.static(self.all_alive & ((1 << self.NB) - 1)) != 0:  # bonds left
             softening = (alive & soft_bit) != 0
@@ -288,7 +323,13 @@ class ForcePass:
                 kap_old = self.kappa[c]
                 kap = kap_old
             if ti.static(update):
-                k_now, n = self._equivalent_strain(Xr, ur)
+                E = self._green(Xr, ur, Gi)
+                # what is decided on k_now: growth past kappa0 and kappa, and (cell flow,
+                # a cell that has not yielded) yield past eps_y
+                floor = ti.max(self._c("kappa0"), kap_old)
+                if ti.static(self.cell_flow):
+                    floor = ti.min(floor, self._c("eps_y"))
+                k_now, n = self._rankine_past(E, floor)
                 if k_now > self._c("kappa0") and k_now > kap_old:
                     kap = k_now
                     grew = True
@@ -303,18 +344,7 @@ class ForcePass:
                 kf = self.kappa_f[c]
                 om = softening_factor(kap, kf, self._c("kappa0"), self._c("s0"))
                 om_old = softening_factor(kap_old, kf, self._c("kappa0"), self._c("s0"))
-        return om, om_old, kap, grew, alive, k_now, n
-
-    @ti.func
-    def _equivalent_strain(self, Xr, ur):
-        """The cell's equivalent strain of the softening onset [-] and principal direction
-        (physics/softening.py), for the cell type's dimension."""
-        k, n = 0.0 * Xr[0, 0], ti.Vector.zero(self.real, self.dim)
-        if ti.static(self.dim == 2):
-            k, n = equivalent_strain(Xr, ur, self._c("c_tr"), self._c("c_1"))
-        else:
-            k, n = equivalent_strain_3d(Xr, ur, self._c("c_tr"), self._c("c_1"))
-        return k, n
+        return om, om_old, kap, grew, alive, k_now, n, E
 
     @ti.func
     def _softened_energy(self, c, eps, dth, ep, alive):
@@ -339,7 +369,7 @@ class ForcePass:
     def _cell(self, c, update: ti.template()):
         """Forces of cell c on its nodes (rows of a NV x dim matrix); updates its state."""
         nid = self.cell_nodes[c]
-        x, l, eps, dths, Xr, ur = self._kinematics(c, nid, False)
+        x, l, eps, dths, Xr, ur, nrm = self._kinematics(c, nid, False)
         fs = ti.Matrix.zero(self.real, self.NV, self.dim)
         l0, k = self.l0[c], self.k[c]
         ef, ep = self._bond_state(c)
@@ -356,8 +386,11 @@ class ForcePass:
         frozen = False
         failed = False
         k_now, n_now = 0.0 * one, ti.Vector.zero(self.real, self.dim)
+        E = self._zero_tensor()
+        Gi = self._reference_inverse(Xr)
         if ti.static(self.cell_softening):
-            om, om_old, kap, grew, alive, k_now, n_now = self._softening(c, alive, Xr, ur, update)
+            om, om_old, kap, grew, alive, k_now, n_now, E = self._softening(c, alive, Xr, ur, Gi,
+                                                                             update)
             frozen = (alive & ti.static(self.softening_bit)) != 0
             failed = (alive & ti.static((1 << self.NB) - 1)) == 0
         # cell flow: the cell yields as a whole until it starts to soften (then its plastic
@@ -365,25 +398,29 @@ class ForcePass:
         # angle changes its plastic strain gives them
         dthp = ti.Vector.zero(self.real, self.NC)
         if ti.static(self.cell_flow):
-            # most cells of a run never yield: their plastic strains are zero
+            # most cells of a run never yield: their plastic strains are zero, and only the
+            # yielded recover their plastic tensor (once a step)
             yielded = False
             for e in ti.static(range(self.NB)):
                 if ep[e] != 0.0:
                     yielded = True
+            P = self._zero_tensor()
+            if yielded:
+                P = self._tensor(Xr, Gi, ep)
+                if ti.static(self.angles):
+                    dthp = self._plastic_parts(Xr, P)
             if ti.static(update):
                 if not (frozen or failed):
-                    ep_new, gam, dg, wp = self._flow(c, alive, Xr, ur, eps, dths, ep, yielded,
-                                                     k_now, n_now)
+                    ep_new, gam, dg, wp, dthp_new = self._flow(c, alive, Xr, eps, dths, ep, P,
+                                                               dthp, yielded, E, k_now, n_now)
                     if dg > 0.0:
                         ep = ep_new
-                        yielded = True
+                        dthp = dthp_new
                         plastic_step = True
                         self.gamma_p[c] = gam
                         self.w_plastic[c] += ti.cast(wp, ti.f64)
             if ti.static(self.angles):
-                if yielded:
-                    dthp = self._plastic_angles(Xr, ep)
-                    dths = dths - dthp
+                dths = dths - dthp
         inv_l = ti.Vector.zero(self.real, self.NB)
         for e in ti.static(range(self.NB)):
             i, j = ti.static(self.bond_nodes[e])
@@ -456,8 +493,7 @@ class ForcePass:
                     fJ, fK = corner_forces(a, b, torque, inv_l[ba] * inv_l[ba],
                                            inv_l[bb] * inv_l[bb])
                 else:
-                    th, nrm = corner_angle_3d(a, b)
-                    fJ, fK = corner_forces_3d(a, b, nrm, torque, inv_l[ba] * inv_l[ba],
+                    fJ, fK = corner_forces_3d(a, b, nrm[ci, :], torque, inv_l[ba] * inv_l[ba],
                                               inv_l[bb] * inv_l[bb])
                 fs[J, :] += fJ
                 fs[K, :] += fK
@@ -470,7 +506,7 @@ class ForcePass:
                     if (alive_in & ti.static(self.softening_bit)) != 0:
                         w_prev = self.w0[c]
                     else:  # the onset: from the last step's configuration and eps_p
-                        xp, lp, eps_prev, dth_prev, Xp, up = self._kinematics(c, nid, True)
+                        xp, lp, eps_prev, dth_prev, Xp, up, np_ = self._kinematics(c, nid, True)
                         w_prev = self._softened_energy(c, eps_prev, dth_prev - dthp, ep,
                                                        alive_in)
                     self.kappa[c] = kap
@@ -540,16 +576,18 @@ class ForcePass:
     def cell_energies(self):
         """Per cell: stored energy, plastic and fracture dissipation [J] (f64)."""
         for c in range(self.n_cells[0]):
-            x, l, eps, dth, Xr, ur = self._kinematics(c, self.cell_nodes[c], False)
+            x, l, eps, dth, Xr, ur, nrm = self._kinematics(c, self.cell_nodes[c], False)
             l0, k = self.l0[c], self.k[c]
             ef, ep = self._bond_state(c)
             alive = self.alive[c]
+            Gi = self._reference_inverse(Xr)
             if ti.static(self.cell_flow and self.angles):
-                dth = dth - self._plastic_angles(Xr, ep)
+                dth = dth - self._plastic_parts(Xr, self._tensor(Xr, Gi, ep))
             om = ti.f64(1.0)
             failed = False
             if ti.static(self.cell_softening):
-                o, o_old, kap, grew, alive, k_, n_ = self._softening(c, alive, Xr, ur, False)
+                o, o_old, kap, grew, alive, k_, n_, E_ = self._softening(c, alive, Xr, ur, Gi,
+                                                                         False)
                 om = ti.cast(o, ti.f64)
                 failed = (alive & ti.static((1 << self.NB) - 1)) == 0
             stored = ti.f64(0.0)

@@ -30,8 +30,11 @@ def green_strain(Xr, ur):
 
 @ti.func
 def rankine(E00, E11, E01, c_tr, c_1):
-    """c_tr tr(E) + c_1 E1 [-] of a symmetric 2 x 2 strain and the unit eigenvector of E1
-    (the largest principal stress of its isotropic elastic response, over E')."""
+    """The equivalent strain c_tr tr(E) + c_1 E1 [-] of a symmetric 2 x 2 strain and the
+    unit eigenvector of E1: the largest principal stress of the isotropic elastic response
+    to E, over E' (Rankine in strain units), with c_tr = (K2 - mu) / E', c_1 = 2 mu / E'.
+    Uniaxial tension gives the axial strain; compression with free or constrained sides
+    gives <= 0. Of the cell's Green strain (green_strain): the onset of its softening."""
     half = 0.5 * (E00 - E11)
     r = ti.sqrt(half * half + E01 * E01)
     tr = E00 + E11
@@ -47,23 +50,6 @@ def rankine(E00, E11, E01, c_tr, c_1):
     if nn > 0.0:
         n = v / ti.sqrt(nn)
     return kappa, n
-
-
-@ti.func
-def equivalent_strain(Xr, ur, c_tr, c_1):
-    """Equivalent strain of a triangle's softening onset [-] and its principal direction in
-    the reference configuration (unit 2-vector): the largest principal stress of the
-    isotropic elastic response to the cell's strain, over E' (Rankine in strain units),
-    c_tr tr(E) + c_1 E1 with c_tr = (K2 - mu) / E', c_1 = 2 mu / E'. Uniaxial tension gives
-    the axial strain; compression with free or constrained sides gives <= 0.
-
-    Xr, ur: reference positions and displacements of nodes 1, 2 relative to node 0 (rows
-    of NV x 2 matrices). Green strain from H = grad u (displacement differences, so f32
-    keeps the relative precision of the displacements): E = (H + H^T + H^T H) / 2, zero
-    under rigid rotations.
-    """
-    E00, E11, E01 = green_strain(Xr, ur)
-    return rankine(E00, E11, E01, c_tr, c_1)
 
 
 @ti.func
@@ -118,20 +104,20 @@ def closure(el, delta):
 
 
 @ti.func
-def equivalent_strain_3d(Xr, ur, c_tr, c_1):
-    """equivalent_strain of a tetrahedron [-] and its principal direction (unit 3-vector):
-    c_tr tr(E) + c_1 E1 of the Green strain E from H = [du1 du2 du3] [X1 X2 X3]^-1 (rows 1-3
-    of the NV x 3 matrices Xr, ur: positions and displacements relative to node 0)."""
-    return rankine_3d(green_strain_3d(Xr, ur), c_tr, c_1)
+def reference_inverse_3d(Xr):
+    """[X1 X2 X3]^-1 [1/m] of a tetrahedron (rows 1-3 of the NV x 3 reference positions
+    relative to node 0): its row a - 1 is grad N_a, a = 1..3. Computed once per cell and
+    step, shared by the Green strain and the plastic strain tensor."""
+    return ti.Matrix.cols([Xr[1, :], Xr[2, :], Xr[3, :]]).inverse()
 
 
 @ti.func
-def green_strain_3d(Xr, ur):
-    """Green strain (3 x 3) [-] of a tetrahedron from H = [du1 du2 du3] [X1 X2 X3]^-1 (rows
-    1-3 of the NV x 3 matrices Xr, ur: positions and displacements relative to node 0)."""
-    Dm = ti.Matrix.cols([Xr[1, :], Xr[2, :], Xr[3, :]])
+def green_strain_3d(Gi, ur):
+    """Green strain (3 x 3) [-] of a tetrahedron from H = [du1 du2 du3] [X1 X2 X3]^-1 (Gi:
+    reference_inverse_3d; rows 1-3 of the NV x 3 displacements relative to node 0), zero
+    under rigid rotations."""
     Du = ti.Matrix.cols([ur[1, :], ur[2, :], ur[3, :]])
-    H = Du @ Dm.inverse()
+    H = Du @ Gi
     return 0.5 * (H + H.transpose() + H.transpose() @ H)
 
 
@@ -143,15 +129,32 @@ def rankine_3d(E, c_tr, c_1):
 
 
 @ti.func
+def rankine_bound_3d(E, c_tr, c_1):
+    """An upper bound [-] of rankine_3d's equivalent strain (c_1 >= 0), from
+    E1 <= q + 2 p (largest_eigenpair_3's E1 is q + 2 p cos(phi)), with the same q and p
+    rounded alike: a cell whose bound is below a threshold is below it, and the eigen
+    solve (an acos and a cos) is left out for it."""
+    q, p = _mean_and_spread(E)
+    return c_tr * (E[0, 0] + E[1, 1] + E[2, 2]) + c_1 * (q + 2.0 * p)
+
+
+@ti.func
+def _mean_and_spread(E):
+    """q = tr(E) / 3 and p = sqrt(|E - q I|^2 / 6) of a symmetric 3 x 3 matrix."""
+    q = (E[0, 0] + E[1, 1] + E[2, 2]) / 3.0
+    p1 = E[0, 1] * E[0, 1] + E[0, 2] * E[0, 2] + E[1, 2] * E[1, 2]
+    d0, d1, d2 = E[0, 0] - q, E[1, 1] - q, E[2, 2] - q
+    return q, ti.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1) / 6.0)
+
+
+@ti.func
 def largest_eigenpair_3(E):
     """Largest eigenvalue of a symmetric 3 x 3 matrix and a unit eigenvector, in closed form
     (the trigonometric solution of the characteristic cubic; the vector as the longest
     cross product of two rows of E - E1 I). A fraction of ti.sym_eig's code and time; where
     the largest eigenvalue is (nearly) double any vector of its plane is returned."""
-    q = (E[0, 0] + E[1, 1] + E[2, 2]) / 3.0
-    p1 = E[0, 1] * E[0, 1] + E[0, 2] * E[0, 2] + E[1, 2] * E[1, 2]
+    q, p = _mean_and_spread(E)
     d0, d1, d2 = E[0, 0] - q, E[1, 1] - q, E[2, 2] - q
-    p = ti.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1) / 6.0)
     E1 = q
     one = 1.0 + 0.0 * q
     n = ti.Vector([one, 0.0 * q, 0.0 * q])
