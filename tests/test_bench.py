@@ -22,11 +22,12 @@ def test_bench_speed_quick_writes_its_files(tmp_path):
 def test_bench_accuracy_quick_writes_its_files(tmp_path):
     assert main(["bench", "accuracy", "--quick", "--out", str(tmp_path)]) == 0
     rows = list(csv.DictReader(open(tmp_path / "accuracy.csv")))
-    assert {r["case"] for r in rows} == {"rock_tension", "bulk_strength", "bending"}
+    assert {r["case"] for r in rows} == {"rock_tension", "bulk_strength", "bending",
+                                         "bulk_strength_3d"}
     assert {r["regularization"] for r in rows} == {"cell", "paper"}
     assert all(float(r["peak"]) > 0 for r in rows)
     seqs = list(csv.DictReader(open(tmp_path / "sequences.csv")))
-    assert len(seqs) == 6 and all(int(s["levels"]) >= 2 for s in seqs)
+    assert len(seqs) == 8 and all(int(s["levels"]) >= 2 for s in seqs)
     report = (tmp_path / "REPORT.md").read_text()
     assert "Richardson" in report and "accuracy.png" in report
     assert (tmp_path / "accuracy.png").stat().st_size > 10_000

@@ -11,6 +11,8 @@ For each regularization ("cell", the default, and "paper", Eq. 7 per bond as pri
   dissipated energy / (G_F x ligament);
 - the crack initiation angles at dips 30-90 on a fine tip mesh (h 2 mm, h_tip 0.35 mm)
   against LEFM's maximum tangential stress kink (regularization "cell");
+- the 3D bulk strength (uniaxial_tension on a 20 x 40 x 20 mm prism of tetrahedra) over
+  h = 6 ... 2.5 mm, against the material's 3D strength;
 and, for the default regularization at the default mesh, the loading rate, time step and
 precision one at a time. Each sequence gets a reference extrapolated from its three finest
 levels (Richardson with the observed order, where the differences shrink monotonically;
@@ -34,6 +36,10 @@ from .errors import InputError
 LEVELS = ((4e-3, 1.5e-3), (3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4), (1e-3, 3.5e-4))
 TIP_LEVELS = (7e-4, 5e-4, 3.5e-4)          # at h = 2 mm
 BULK_LEVELS = (4e-3, 3e-3, 2e-3, 1.5e-3, 1e-3)
+#: the 3D bulk strength: a BOX_3D prism of tetrahedra (gmsh) at these h [m]
+BULK3D_LEVELS = (6e-3, 5e-3, 4e-3, 3e-3, 2.5e-3)
+BULK3D_QUICK = (8e-3, 6e-3)
+BOX_3D = (0.02, 0.04, 0.02)
 BEND_TIPS = (6e-4, 4.5e-4, 3e-4, 1.5e-4, 1e-4)
 #: dips [deg] and (h, h_tip) [m] of the initiation-angle rows: a tip mesh fine enough that the
 #: first cracked cells resolve the slit's 0.5 mm end (at h_tip 1 mm a 3-cell fit resolves
@@ -43,8 +49,8 @@ INIT_LEVEL = (2e-3, 3.5e-4)
 QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3), (4e-3, 1.5e-3))
 REGULARIZATIONS = ("cell", "paper")
 #: the parts of the bench: rock_tension's refinement sequences, the bulk strength, bending,
-#: the initiation angles over dips, the knobs (rate, dt, f32)
-CASES = ("rock", "bulk", "bend", "init", "knob")
+#: the initiation angles over dips, the knobs (rate, dt, f32), the 3D bulk strength
+CASES = ("rock", "bulk", "bend", "init", "knob", "bulk3d")
 #: the two finest levels of a sequence within this of each other: "converged" (the
 #: lattice's cell-level onset scatters a peak by +-2-3 % from mesh to mesh without a trend,
 #: so 2 % would call noise a trend; the issue's own objectivity target is 5 %)
@@ -194,8 +200,27 @@ def _read_rows(path):
         return [{k: _typed(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
 
 
+def _bulk3d_row(reg, h, out):
+    """The 3D bulk strength: uniaxial_tension on a BOX_3D prism of tetrahedra at h (its
+    mesh file in ``out``/meshes), against the 3D f_t of the material."""
+    from .geometry import box
+    from .material import uniaxial_strength
+
+    os.makedirs(os.path.join(out, "meshes"), exist_ok=True)
+    path = os.path.join(out, "meshes", f"box_h{h * 1e3:g}mm.vtu")
+    box(*BOX_3D, h).write(path)
+    run, s, wall = _run("uniaxial_tension", dict(mesh=path, strain_max=3e-3, regularization=reg,
+                                                 **_rock_material()))
+    f_t = uniaxial_strength(run.sim.material, dim=3)
+    return dict(case="bulk_strength_3d", sequence="h", regularization=reg, h=h,
+                peak=s["peak_stress"], strain_at_peak=s["strain_at_peak"], f_t=f_t,
+                peak_over_f_t=s["peak_stress"] / f_t, **_cost(s, wall))
+
+
 def row_kind(row) -> str:
     """Which part of the bench (CASES) an accuracy.csv row belongs to."""
+    if row["case"] == "bulk_strength_3d":
+        return "bulk3d"
     if row["case"] == "bulk_strength":
         return "bulk"
     if row["case"] == "bending":
@@ -238,6 +263,7 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
             plan += [("rock", reg, 90.0, 2e-3, t, "h_tip") for t in TIP_LEVELS]
         plan += [("bulk", reg, h) for h in ((8e-3, 6e-3, 4e-3) if quick else BULK_LEVELS)]
         plan += [("bend", reg, t) for t in ((1.5e-3, 1e-3) if quick else BEND_TIPS)]
+        plan += [("bulk3d", reg, h) for h in (BULK3D_QUICK if quick else BULK3D_LEVELS)]
     if not quick and "cell" in regs:
         plan += [("rock", "cell", dip, *INIT_LEVEL, "dip") for dip in INIT_DIPS]
         d = levels[2]
@@ -258,6 +284,8 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
             r = _bulk_row(item[1], item[2])
         elif kind == "bend":
             r = _bend_row(item[1], item[2], quick)
+        elif kind == "bulk3d":
+            r = _bulk3d_row(item[1], item[2], out)
         else:
             _, reg, dip, (h, t), extra, prec, dt, label = item
             r = _rock_row(reg, dip, h, t, "knob: " + label, extra, prec, dt)
@@ -320,8 +348,9 @@ def _plot(path, rows, seqs):
     panels = [("rock_tension", 90.0, "h", "rock_tension dip 90: peak stress [MPa]", 1e-6),
               ("rock_tension", 45.0, "h", "rock_tension dip 45: peak stress [MPa]", 1e-6),
               ("bulk_strength", None, "h", "bulk strength, no crack [MPa]", 1e-6),
-              ("bending", None, "h_tip", "three-point bending Case II: peak load [kN]", 1e-3)]
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), dpi=110)
+              ("bending", None, "h_tip", "three-point bending Case II: peak load [kN]", 1e-3),
+              ("bulk_strength_3d", None, "h", "3D bulk strength (tetrahedra) [MPa]", 1e-6)]
+    fig, axes = plt.subplots(1, 5, figsize=(20, 3.8), dpi=110)
     for ax, (case, dip, seq, title, unit) in zip(axes, panels):
         for reg, mk in (("cell", "o-"), ("paper", "s--")):
             sel = sorted((r[seq], r["peak"], r["wall_s"]) for r in rows if r["case"] == case
@@ -334,8 +363,8 @@ def _plot(path, rows, seqs):
             for xi, s in zip(x, sel):
                 ax.annotate(f"{s[2]:.0f}s", (xi, s[1] * unit), fontsize=6,
                             textcoords="offset points", xytext=(3, 3))
-        if case == "bulk_strength":
-            f_t = [r["f_t"] for r in rows if r["case"] == case]
+        if case.startswith("bulk_strength"):
+            f_t = [r["f_t"] for r in rows if r["case"] == case and r["regularization"] == "cell"]
             if f_t:
                 ax.axhline(f_t[0] * unit, color="k", lw=0.8, ls=":", label="f_t (cell)")
         ax.set_xlabel(("h_tip" if seq == "h_tip" else "h") + " [mm]")
@@ -410,6 +439,18 @@ def _report(rows, seqs, quick):
           "wall [s] |", "|" + "---|" * 7]
     for r in rows:
         if r["case"] == "bulk_strength":
+            L.append(f"| {r['regularization']} | {r['h'] * 1e3:.1f} | {r['peak'] / 1e6:.3f} | "
+                     f"{r['peak_over_f_t']:.3f} | {r['strain_at_peak']:.4g} | {r['cells']} | "
+                     f"{r['wall_s']:.1f} |")
+    bulk3d = [r for r in rows if r["case"] == "bulk_strength_3d"]
+    if bulk3d:
+        L += ["", f"## 3D bulk strength (uniaxial_tension on a {' x '.join(f'{v * 1e3:g}' for v in BOX_3D)} "
+              "mm prism of gmsh tetrahedra, rock_tension material, no crack)", "",
+              "f_t: the 3D homogeneous strength of the material (the onset of a cell's "
+              "softening under uniaxial stress).", "",
+              "| regularization | h [mm] | peak [MPa] | peak / f_t | strain at peak | cells | "
+              "wall [s] |", "|" + "---|" * 7]
+        for r in bulk3d:
             L.append(f"| {r['regularization']} | {r['h'] * 1e3:.1f} | {r['peak'] / 1e6:.3f} | "
                      f"{r['peak_over_f_t']:.3f} | {r['strain_at_peak']:.4g} | {r['cells']} | "
                      f"{r['wall_s']:.1f} |")
