@@ -7,7 +7,7 @@ variant (``assembly="atomic"``) is kept only to measure against.
 """
 import taichi as ti
 
-from ..state import PRESCRIBED, FieldSet, bind_fields, finite
+from ..state import NEVER, PRESCRIBED, FieldSet, bind_fields, finite
 from .angle import (corner_delta, corner_delta_3d, corner_forces,
                     corner_forces_3d, edge_rotation, wrap_angle)
 from .bond import bond_dissipation, bond_update
@@ -461,8 +461,13 @@ class ForcePass:
         if ti.static(self.angles):
             lam = self.lam[c]
             th0 = ti.Vector.zero(self.real, self.NC)
+            # corners that fail on their own past eps_theta theta0 (eps_theta None is NEVER:
+            # then theta0 is not read, 8 B a corner a step in f64)
+            limited = False
             if ti.static(self.fracture and update):
-                th0 = self.theta0[c]
+                limited = self._c("eps_theta") < ti.static(0.5 * NEVER)
+                if limited:
+                    th0 = self.theta0[c]
             for ci in ti.static(range(self.NC)):
                 I, J, K = ti.static(self.corner_nodes[ci])
                 ba, bb = ti.static(self.corner_bonds[ci])  # edges I->J (a) and K->I (b)
@@ -474,8 +479,9 @@ class ForcePass:
                 on = (alive & bit) != 0
                 if ti.static(self.fracture and update):
                     if on:
-                        ok = ((alive >> ba) & 1 == 1) and ((alive >> bb) & 1 == 1) and \
-                            ti.abs(dth) <= self._c("eps_theta") * th0[ci]
+                        ok = ((alive >> ba) & 1 == 1) and ((alive >> bb) & 1 == 1)
+                        if limited:
+                            ok = ok and ti.abs(dth) <= self._c("eps_theta") * th0[ci]
                         if not ok:
                             if ti.static(self.cell_softening):
                                 released += 0.5 * om * lc * dth * dth
