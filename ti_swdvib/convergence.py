@@ -105,11 +105,24 @@ def _rock_material():
                                     "G_F")}
 
 
-def _bulk_row(reg, h):
-    mat = _rock_material()
-    run, s, wall = _run("uniaxial_tension", dict(h=h, strain_max=3e-3, regularization=reg, **mat))
-    f_t = run.sim.material.strength
-    return dict(case="bulk_strength", sequence="h", regularization=reg, h=h, peak=s["peak_stress"],
+def _bulk_row(reg, h, out=None):
+    """The bulk strength: uniaxial_tension with the rock_tension material at h on its
+    rectangle of triangles, or with ``out`` on a BOX_3D prism of tetrahedra (its mesh file
+    in ``out``/meshes), against the material's strength f_t in that dimension."""
+    from .material import uniaxial_strength
+
+    params, dim, case = dict(h=h), 2, "bulk_strength"
+    if out is not None:
+        from .geometry import box
+
+        os.makedirs(os.path.join(out, "meshes"), exist_ok=True)
+        path = os.path.join(out, "meshes", f"box_h{h * 1e3:g}mm.vtu")
+        box(*BOX_3D, h).write(path)
+        params, dim, case = dict(mesh=path), 3, "bulk_strength_3d"
+    run, s, wall = _run("uniaxial_tension", dict(strain_max=3e-3, regularization=reg,
+                                                 **params, **_rock_material()))
+    f_t = uniaxial_strength(run.sim.material, dim=dim)
+    return dict(case=case, sequence="h", regularization=reg, h=h, peak=s["peak_stress"],
                 strain_at_peak=s["strain_at_peak"], f_t=f_t, peak_over_f_t=s["peak_stress"] / f_t,
                 **_cost(s, wall))
 
@@ -200,23 +213,6 @@ def _read_rows(path):
         return [{k: _typed(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
 
 
-def _bulk3d_row(reg, h, out):
-    """The 3D bulk strength: uniaxial_tension on a BOX_3D prism of tetrahedra at h (its
-    mesh file in ``out``/meshes), against the 3D f_t of the material."""
-    from .geometry import box
-    from .material import uniaxial_strength
-
-    os.makedirs(os.path.join(out, "meshes"), exist_ok=True)
-    path = os.path.join(out, "meshes", f"box_h{h * 1e3:g}mm.vtu")
-    box(*BOX_3D, h).write(path)
-    run, s, wall = _run("uniaxial_tension", dict(mesh=path, strain_max=3e-3, regularization=reg,
-                                                 **_rock_material()))
-    f_t = uniaxial_strength(run.sim.material, dim=3)
-    return dict(case="bulk_strength_3d", sequence="h", regularization=reg, h=h,
-                peak=s["peak_stress"], strain_at_peak=s["strain_at_peak"], f_t=f_t,
-                peak_over_f_t=s["peak_stress"] / f_t, **_cost(s, wall))
-
-
 def row_kind(row) -> str:
     """Which part of the bench (CASES) an accuracy.csv row belongs to."""
     if row["case"] == "bulk_strength_3d":
@@ -285,7 +281,7 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
         elif kind == "bend":
             r = _bend_row(item[1], item[2], quick)
         elif kind == "bulk3d":
-            r = _bulk3d_row(item[1], item[2], out)
+            r = _bulk_row(item[1], item[2], out)
         else:
             _, reg, dip, (h, t), extra, prec, dt, label = item
             r = _rock_row(reg, dip, h, t, "knob: " + label, extra, prec, dt)

@@ -49,6 +49,8 @@ import math
 
 import numpy as np
 
+from .mesh import Mesh
+
 __all__ = ["CrackTipProbe", "initiation_angle", "path_angle", "line_orientation", "mts_angle",
            "cell_centroids", "local_cell_size"]
 
@@ -69,16 +71,10 @@ def cell_centroids(points, cells, plane=(0, 1)) -> np.ndarray:
 def _cell_sizes(points, cells) -> np.ndarray:
     """(m,) size [m] of each cell: sqrt(2 x area) of a triangle, the edge (6 sqrt2 V)^(1/3) of
     the regular tetrahedron of its volume V."""
-    P = np.asarray(points, float)
     C = np.asarray(cells)
-    if C.shape[1] == 4:
-        a, b, c = (P[C[:, q]] - P[C[:, 0]] for q in (1, 2, 3))
-        vol = np.abs(np.einsum("mi,mi->m", a, np.cross(b, c))) / 6.0
-        return np.cbrt(6.0 * math.sqrt(2.0) * vol)
-    P = P[:, :2]
-    a, b, c = P[C[:, 0]], P[C[:, 1]], P[C[:, 2]]
-    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
-    return np.sqrt(2.0 * area)
+    # twice the area of a triangle, six times the volume of a tetrahedron
+    m = np.abs(Mesh._signed_measure(np.asarray(points, float)[:, :C.shape[1] - 1], C))
+    return np.cbrt(math.sqrt(2.0) * m) if C.shape[1] == 4 else np.sqrt(m)
 
 
 def local_cell_size(points, cells, at, k: int = 12, plane=(0, 1)) -> float:
