@@ -137,3 +137,40 @@ def test_calibration_choice_is_checked():
     assert Material(E=1e9).stiffness_fit == "isotropic"
     assert Material(E=1e9, regularization="paper").stiffness_fit == "cauchy-born"
     assert Material(E=1e9, regularization="paper", calibration="isotropic").stiffness_fit == "isotropic"
+
+
+def test_fit_is_made_once_per_geometry_and_scaled_with_the_moduli():
+    """The fit is homogeneous of degree one in (K2, mu): it is made once per mesh and nu
+    (ti_swdvib.isotropic.calibrated) and scaled, so the same bits whichever material asked
+    first, and what a caller gets is its own copy."""
+    import ti_swdvib.isotropic as iso
+
+    mesh = rectangle(0.02, 0.03, 3e-3)
+    X, cells = mesh.points[:, :2], mesh.cells
+    x = X[cells]
+    area = calibrate(MAT, X, cells).area
+    iso._fits.clear()
+    soft = MAT.replace(E=1.0)
+    w1, e1, (K1, m1) = calibrated(x, area, soft.K2, soft.mu)
+    w2, e2, (K2_, m2) = calibrated(x, area, MAT.K2, MAT.mu)
+    assert len(iso._fits) == 1  # one fit for both (same nu)
+    np.testing.assert_allclose(w2, w1 / soft.K2 * MAT.K2, rtol=1e-14)
+    assert K2_ / MAT.K2 == pytest.approx(K1 / soft.K2, rel=1e-14)
+    iso._fits.clear()  # the other order: the same bits
+    w3, _, _ = calibrated(x, area, MAT.K2, MAT.mu)
+    np.testing.assert_array_equal(w3, w2)
+    w3[:] = -1.0
+    e2[:] = -1.0
+    w4, e4, _ = calibrated(x, area, MAT.K2, MAT.mu)
+    np.testing.assert_array_equal(w4, w3 * 0 + w2)  # the cache did not see the caller's edits
+    assert (e4 >= 0).all()
+    # the fit made without the cache: the same bits at the ratio rounded to 14 digits,
+    # and the unrounded ratio moves it by round-off only
+    w5, _, _ = iso._calibrated_unit(x, area, float(f"{MAT.mu / MAT.K2:.14g}"))
+    np.testing.assert_array_equal(w4, w5 * MAT.K2)
+    w6, _, _ = iso._calibrated_unit(x, area, MAT.mu / MAT.K2)
+    np.testing.assert_allclose(w4, w6 * MAT.K2, rtol=1e-11)
+    # another nu is another fit
+    other = MAT.replace(nu=0.1)
+    calibrated(x, area, other.K2, other.mu)
+    assert len(iso._fits) == 2

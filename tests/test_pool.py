@@ -94,3 +94,38 @@ def test_views_cut_fields_to_the_mesh():
     assert sim.state.u.field.shape[0] >= pool.MIN_CAPACITY  # the pooled field behind it
     with pytest.raises(ValueError, match="expected 30 rows"):
         sim.state.u.from_numpy(np.zeros((31, 2)))
+
+
+def test_taichi_errors_keep_their_source_hints():
+    """runtime memoises Taichi's source lookups and hint formatting (materialising the
+    passes is about a third faster); a kernel with an error still names its file and line
+    and points at the expression, and two kernels with errors on different lines get
+    their own hints."""
+    import textwrap
+
+    import taichi as ti
+    from taichi.lang.ast import ast_transformer_utils as au
+
+    from ti_swdvib import runtime
+
+    runtime.ensure("cpu", "f64")
+    assert au.TextWrapper is not textwrap.TextWrapper  # the memo is in place
+
+    @ti.kernel
+    def first() -> ti.i32:
+        return not_defined_anywhere + 1  # noqa: F821
+
+    @ti.kernel
+    def second() -> ti.i32:
+        x = 1
+        return x + also_not_defined  # noqa: F821
+
+    msgs = []
+    for kernel in (first, second, first):
+        with pytest.raises(Exception) as exc:
+            kernel()
+        msgs.append(str(exc.value))
+    assert "not_defined_anywhere + 1" in msgs[0] and "^^^" in msgs[0]
+    assert "test_pool.py" in msgs[0]
+    assert "x + also_not_defined" in msgs[1] and "not_defined_anywhere" not in msgs[1]
+    assert msgs[2] == msgs[0]

@@ -79,19 +79,28 @@ class Verlet:
             self.kick_node(i, dt, c, s)
 
     @ti.kernel
-    def steps_serial(self, n: ti.i32, dt: float, c: float):
-        """n whole steps (kick-drift, cell pass, gather) in one launch, every loop serial."""
+    def steps_serial(self, n: ti.i32, dt: float, c: float, first: ti.i32):
+        """n whole steps (kick-drift, cell pass, gather) in one launch, every loop serial.
+        first = -1 puts a cell pass and gather (no kick, no work) before them: with n = 0
+        the forces at the current state, in the kernel that steps, so a mesh that steps in
+        serial batches never compiles the parallel cell pass (the cell's code is most of a
+        kernel's compile time)."""
         ti.loop_config(serialize=True)
-        for s in range(n):
-            for i in range(self.n_nodes[0]):
-                self.kick_node(i, dt, c, s)
+        for s in range(first, n):
+            if s >= 0:
+                for i in range(self.n_nodes[0]):
+                    self.kick_node(i, dt, c, s)
             if ti.static(self.forces.atomic):
                 for i in range(self.n_nodes[0]):
                     self.f[i] = ti.Vector.zero(self.real, self.dim)
             for cell in range(self.n_cells[0]):
                 self.forces.cell_store(cell, True)
-            for i in range(self.n_nodes[0]):
-                self.forces.gather_node(i, dt, True)
+            if s >= 0:
+                for i in range(self.n_nodes[0]):
+                    self.forces.gather_node(i, dt, True)
+            else:
+                for i in range(self.n_nodes[0]):
+                    self.forces.gather_node(i, dt, False)
 
     @ti.func
     def _finite(self, x):

@@ -16,7 +16,9 @@ elsewhere, so no bond or corner ever has a negative stiffness.
 """
 from __future__ import annotations
 
+import hashlib
 import itertools
+from collections import OrderedDict
 
 import numpy as np
 
@@ -104,6 +106,14 @@ def _projection(w, V):
     return 0.5 * bulk, 0.25 * (np.einsum("mii->m", C) - bulk)
 
 
+#: fits kept for reuse (a run calibrates its mesh up to three times: the step check, the
+#: input check and the Simulation; a sweep's cases share meshes too)
+FIT_CACHE_SIZE = 8
+#: and at most this many cells in all (48 B each)
+FIT_CACHE_CELLS = 2_000_000
+_fits: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
 def calibrated(x, area, K2: float, mu: float):
     """Per-area stiffnesses w (m, 6) [Pa], the fit error (m,) and the fit's target moduli
     (K2*, mu*) [Pa] of triangles x (m, 3, 2) with areas (m,) [m^2] whose lattice has the
@@ -111,8 +121,35 @@ def calibrated(x, area, K2: float, mu: float):
     cannot be isotropic with non-negative stiffnesses lose some of the shear the corners
     would give them, so the fit's target (K2*, mu*) is raised until the area-weighted
     isotropic projection of the fitted cells is (K2, mu) (fixed point, K* <- K* K / K_mean;
-    a mesh of exactly fitted cells needs no update)."""
-    V = strain_directions(np.asarray(x, float))
+    a mesh of exactly fitted cells needs no update).
+
+    The fit is homogeneous of degree one in (K2, mu) (the floor scales with K2), so it is
+    made once per geometry and ratio mu / K2 (to 14 digits), at K2 = 1, and scaled: the
+    same bits whichever material asked first. The arrays returned are the caller's own."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    area = np.ascontiguousarray(area, dtype=np.float64)
+    # rounded to 14 digits so that materials of one nu share a fit whatever E they have
+    # (mu / K2 computed from different E differs in the last bit)
+    ratio = float(f"{float(mu) / float(K2):.14g}")
+    key = (hashlib.sha1(x.tobytes()).hexdigest(), hashlib.sha1(area.tobytes()).hexdigest(),
+           x.shape, ratio)
+    hit = _fits.get(key)
+    if hit is None:
+        hit = _calibrated_unit(x, area, ratio)
+        _fits[key] = hit
+        while len(_fits) > 1 and (len(_fits) > FIT_CACHE_SIZE
+                                  or sum(len(v[0]) for v in _fits.values()) > FIT_CACHE_CELLS):
+            _fits.popitem(last=False)
+    else:
+        _fits.move_to_end(key)
+    w, err, (Ks, mus) = hit
+    return w * K2, err.copy(), (Ks * K2, mus * K2)
+
+
+def _calibrated_unit(x, area, mu: float):
+    """``calibrated`` at K2 = 1 (mu = mu / K2)."""
+    K2 = 1.0
+    V = strain_directions(x)
     M = _system(V)  # the geometry's part, the same for every target
     a = np.asarray(area, float) / np.sum(area)
     Ks, mus = K2, mu

@@ -31,6 +31,63 @@ def options() -> dict:
     return dict(_options)
 
 
+def _memoize_source_lookups():
+    """Taichi reads a func's source again (inspect: the module lookup, tokenising) each time
+    the func is inlined, and formats a source hint (a TextWrapper of width 80 over the
+    source line) for every AST node it transforms, whether or not an error ever shows it:
+    together about half the time it takes to materialise our passes. Both are pure within a
+    process and recur many times (static loops, inlined funcs), so they are memoised: the
+    same source and the same text, each looked up once."""
+    import functools
+    import textwrap
+
+    from taichi.lang import kernel_impl as ki
+    from taichi.lang.ast import ast_transformer_utils as au
+
+    if getattr(ki, "_ti_swdvib_memo", False):
+        return
+    ki._ti_swdvib_memo = True
+    if callable(getattr(ki, "getsourcelines", None)) and callable(getattr(ki, "getsourcefile", None)):
+        lines, file = functools.lru_cache(maxsize=None)(ki.getsourcelines), \
+            functools.lru_cache(maxsize=None)(ki.getsourcefile)
+        ki.getsourcelines = lambda f: (list(lines(f)[0]), lines(f)[1])
+        ki.getsourcefile = file
+    ctx_class = getattr(au, "ASTTransformerContext", None)
+    if ctx_class is not None and callable(getattr(ctx_class, "get_pos_info", None)):
+        pos_info = ctx_class.get_pos_info
+        hints: dict = {}
+
+        def memo_pos_info(self, node):
+            # the hint is a function of the func's source and the node's place in it
+            body = getattr(node, "body", None)
+            key = (getattr(self.func, "func", None), self.file, self.lineno_offset, self.indent,
+                   type(node).__name__, node.lineno, node.end_lineno, node.col_offset,
+                   node.end_col_offset, body[0].lineno if isinstance(body, list) and body else None)
+            try:
+                return hints[key]
+            except KeyError:
+                hints[key] = text = pos_info(self, node)
+                return text
+            except TypeError:  # something unhashable: no memo
+                return pos_info(self, node)
+
+        ctx_class.get_pos_info = memo_pos_info
+    if getattr(au, "TextWrapper", None) is not textwrap.TextWrapper:
+        return  # a Taichi that formats its hints otherwise
+
+    @functools.lru_cache(maxsize=1 << 16)
+    def wrap80(text):
+        return tuple(textwrap.TextWrapper(width=80).wrap(text))
+
+    class MemoWrapper(textwrap.TextWrapper):
+        def wrap(self, text):
+            if self.width == 80 and type(text) is str:
+                return list(wrap80(text))
+            return super().wrap(text)
+
+    au.TextWrapper = MemoWrapper
+
+
 def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = None) -> int:
     """Initialise Taichi for (arch, precision) if it is not already; returns the epoch."""
     import taichi as ti
@@ -58,6 +115,7 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
     )
     if cpu_threads:
         kwargs["cpu_max_num_threads"] = int(cpu_threads)
+    _memoize_source_lookups()
     try:
         ti.init(**kwargs)
     except Exception as exc:  # an arch that is not there

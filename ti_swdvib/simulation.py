@@ -118,8 +118,16 @@ class Simulation:
         self._bc_kind = np.zeros(self.points.shape, np.int32)
         self._initial_energy = None  # E_0 of the balance: fixed at the first step
         self._energy_scale = 0.0
-        self.forces.cell_pass(True)
-        self.forces.gather(self.dt, False)
+        self._update_forces()
+
+    def _update_forces(self):
+        """Forces at the current displacements, the bonds' and cells' states updated as by a
+        step (the pass the stepping loop uses: serial batches or parallel launches)."""
+        if self.batched:
+            self.integrator.steps_serial(0, self.dt, 0.0, -1)
+        else:
+            self.forces.cell_pass(True)
+            self.forces.gather(self.dt, False)
 
     # -- sizes ---------------------------------------------------------------------------
     @property
@@ -231,7 +239,7 @@ class Simulation:
                 buf[:todo, g] = grp["path"].sample(t_next)
             integ.path_buf.from_numpy(buf)
             if self.batched:
-                integ.steps_serial(todo, dt, c)
+                integ.steps_serial(todo, dt, c, 0)
             else:
                 # two launches a step: the gather of one step is fused with the next kick
                 integ.kick_drift(dt, c, 0)
@@ -317,8 +325,7 @@ class Simulation:
         if u.shape != self.points.shape or not np.all(np.isfinite(u)):
             raise InputError("u", f"must be a finite array of shape {self.points.shape}")
         self.state.u.from_numpy(u.astype(self._npreal))
-        self.forces.cell_pass(True)
-        self.forces.gather(self.dt, False)
+        self._update_forces()
 
     @property
     def velocities(self) -> np.ndarray:
