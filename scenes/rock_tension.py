@@ -16,7 +16,7 @@ Parameters (name: default [unit] meaning):
     crack_length: 0.015 [m] pre-crack length
     dip: 90 [deg] angle between the pre-crack and the loading axis
     crack_width: 5e-4 [m] width of the pre-crack slit
-    crack_end: square [-] ends of the slit: square (two re-entrant corners each) or round (half circles)
+    crack_end: square [-] ends of the slit: square (two re-entrant corners each), round (half circles) or sharp (flanks meeting at the tip over 2 crack widths)
     h: 2e-3 [m] far-field mesh size
     h_tip: 7e-4 [m] mesh size at the pre-crack tips
     refine_radius: 2.5e-3 [m] radius of the h_tip zone around each tip
@@ -58,8 +58,9 @@ PARAMS = {
     "crack_length": (0.015, "m", "pre-crack length", Real(0.0, 10.0, open_lo=True)),
     "dip": (90.0, "deg", "angle between pre-crack and loading axis (90: perpendicular)", Real(0.0, 180.0)),
     "crack_width": (5e-4, "m", "pre-crack slit width", Real(0.0, 0.01, open_lo=True)),
-    "crack_end": ("square", "-", "ends of the slit: square (two re-entrant corners each) or round "
-                  "(half circles of diameter crack_width)", Choice("square", "round")),
+    "crack_end": ("square", "-", "ends of the slit: square (two re-entrant corners each), round "
+                  "(half circles of diameter crack_width) or sharp (flanks meeting at the tip "
+                  "over 2 crack widths)", Choice("square", "round", "sharp")),
     "h": (2e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (7e-4, "m", "mesh size at the pre-crack tips", Real(1e-5, 1.0)),
     "refine_radius": (2.5e-3, "m", "radius of the h_tip zone around each tip", Real(0.0, 1.0, open_lo=True)),

@@ -120,8 +120,47 @@ def test_slit_specimen_round_ends(dip):
     assert W * H - e.areas().sum() == pytest.approx((0.0125 - r) * W_CRACK + 0.5 * math.pi * r * r,
                                                     rel=0.01)
     with pytest.raises(InputError) as exc:
-        geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, crack_end="sharp")
+        geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, crack_end="pointed")
     assert exc.value.field == "crack_end"
+
+
+@pytest.mark.parametrize("dip", [90.0, 45.0])
+def test_slit_specimen_sharp_ends(dip):
+    """crack_end="sharp": each end inside is a wedge whose flanks meet at the tip (a mesh
+    node) over SHARP_TAPER slit widths; the area lost is (L - 2 t) w + t w (t the taper),
+    no node lies inside the slot, and the cells at the apex fill the wedge's outside."""
+    r, t = W_CRACK / 2, geo.SHARP_TAPER * W_CRACK
+    m = geo.slit_specimen(W, H, L_CRACK, dip, H_FAR, h_tip=1.5e-4, crack_end="sharp")
+    lost = W * H - m.areas().sum()
+    assert lost == pytest.approx((L_CRACK - 2 * t) * W_CRACK + t * W_CRACK, rel=1e-9)
+    for tip in m.tips:
+        assert np.min(np.linalg.norm(m.points - tip, axis=1)) < 1e-12
+    d = math.radians(dip)
+    rel = m.points - [W / 2, H / 2]
+    along = np.abs(rel @ [math.sin(d), math.cos(d)])
+    across = np.abs(rel @ [-math.cos(d), math.sin(d)])
+    half = np.where(along < L_CRACK / 2 - t, r, r * (L_CRACK / 2 - along) / t)
+    assert not np.any((along < L_CRACK / 2) & (across < half * (1 - 1e-6)))
+    # the angle the cells around the apex leave open is the wedge's, 2 atan(r / t)
+    tip = m.tips[1]
+    at = np.nonzero(np.linalg.norm(m.points - tip, axis=1) < 1e-12)[0][0]
+    around = np.nonzero((m.cells == at).any(1))[0]
+    open_angle = 2 * math.pi - sum(_angle_at(m, c, at) for c in around)
+    assert open_angle == pytest.approx(2 * math.atan(r / t), rel=1e-9)
+    assert_compact(m)
+    # an edge crack sharpens only its end inside
+    e = geo.slit_specimen(W, H, L_CRACK, 90.0, H_FAR, center=(0.005, 0.05), crack_end="sharp")
+    assert W * H - e.areas().sum() == pytest.approx((0.0125 - t) * W_CRACK + 0.5 * t * W_CRACK,
+                                                    rel=1e-9)
+
+
+def _angle_at(m, c, node):
+    """Interior angle [rad] of cell c of mesh m at its node ``node``."""
+    ids = list(m.cells[c])
+    k = ids.index(node)
+    p = m.points[ids[k], :2]
+    a, b = m.points[ids[(k + 1) % 3], :2] - p, m.points[ids[(k + 2) % 3], :2] - p
+    return math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0))
 
 
 def test_edge_crack():

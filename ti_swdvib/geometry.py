@@ -226,7 +226,9 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
     The slit is a thin rectangle (``crack_length`` x ``crack_width``) cut out of the
     plate, its ends inside square (``crack_end="square"``: two re-entrant corners each)
     or half circles of diameter ``crack_width`` whose apexes are the tips
-    (``crack_end="round"``, a saw cut's ends; the apex is a mesh node).  ``dip`` [deg] is the angle between the crack
+    (``crack_end="round"``, a saw cut's ends; the apex is a mesh node) or wedges whose
+    flanks meet at the tips over ``SHARP_TAPER`` slit widths (``crack_end="sharp"``: a
+    crack tip of zero radius, LEFM's sharp crack; the apex is a mesh node).  ``dip`` [deg] is the angle between the crack
     and the loading axis y: 90 gives a horizontal crack, 0 a vertical one; the
     crack direction is ``(sin(dip), cos(dip))``.  ``center`` (default: the
     specimen centre) must lie inside the specimen.  A slit end on or beyond
@@ -238,7 +240,7 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
     ``refine_radius`` (default 2*h_tip) of each tip inside the specimen.
 
     The returned mesh has ``tips`` (k, 2): the centres of the slit ends (the apexes of
-    round ones) that lie inside the specimen (k = 2 for an interior crack, 1 for an edge crack), and
+    round and sharp ones) that lie inside the specimen (k = 2 for an interior crack, 1 for an edge crack), and
     ``crack = dict(center, direction, length, width, dip, ends)`` where
     ``ends`` (2, 2) holds both slit-end centres.
     """
@@ -253,8 +255,8 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
 
     if not -180.0 <= dip <= 180.0:
         raise InputError("dip", f"must be between -180 and 180 degrees (got {dip:g})")
-    if crack_end not in ("square", "round"):
-        raise InputError("crack_end", f"must be 'square' or 'round' (got {crack_end!r})")
+    if crack_end not in SLIT_ENDS:
+        raise InputError("crack_end", f"must be one of {', '.join(SLIT_ENDS)} (got {crack_end!r})")
     if crack_width >= crack_length:
         raise InputError("crack_width", f"must be < crack_length = {crack_length:g} m (got {crack_width:g})")
     if crack_width >= min(width, height):
@@ -298,7 +300,7 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
         # Slit built along +x around the origin, then turned to the crack direction
         # (angle from +x is 90 - dip) and moved to its centre.
         slit = _slot(occ, back, front, 0.5 * crack_width,
-                     crack_end == "round" and inside[0], crack_end == "round" and inside[1])
+                     crack_end if inside[0] else "square", crack_end if inside[1] else "square")
         occ.rotate([(2, slit)], 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, math.radians(90.0 - dip))
         occ.translate([(2, slit)], float(c[0]), float(c[1]), 0.0)
         result, _ = occ.cut([(2, plate)], [(2, slit)])
@@ -324,29 +326,41 @@ def slit_specimen(width: float, height: float, crack_length: float, dip: float, 
     return mesh
 
 
-def _slot(occ, back: float, front: float, r: float, round_back: bool, round_front: bool) -> int:
-    """OCC surface of a slit along x from -back to +front, 2 r wide; a round end is a half
-    circle of radius r with its apex at the end (drawn as two quarter arcs, so the apex is
-    a corner of the cut: a mesh node)."""
-    if not (round_back or round_front):
+#: the ends a slit can have (``slit_specimen``'s crack_end)
+SLIT_ENDS = ("square", "round", "sharp")
+#: length of a sharp end's taper, in slit widths (a 2 atan(1/4) = 28 deg wedge)
+SHARP_TAPER = 2.0
+
+
+def _slot(occ, back: float, front: float, r: float, back_end: str, front_end: str) -> int:
+    """OCC surface of a slit along x from -back to +front, 2 r wide, each end "square",
+    "round" (a half circle of radius r with its apex at the end, drawn as two quarter arcs
+    so the apex is a corner of the cut: a mesh node) or "sharp" (the flanks meet at the end
+    over a taper SHARP_TAPER slit widths long: a crack tip of zero radius, a mesh node)."""
+    if back_end == front_end == "square":
         return occ.addRectangle(-back, -r, 0.0, back + front, 2.0 * r)
     p = occ.addPoint
-    lines = []
-    a = front - r if round_front else front
-    b = -back + r if round_back else -back
+    inset = {"square": 0.0, "round": r, "sharp": SHARP_TAPER * 2.0 * r}
+    a, b = front - inset[front_end], -back + inset[back_end]
     p0, p1 = p(b, -r, 0.0), p(a, -r, 0.0)
-    lines.append(occ.addLine(p0, p1))
-    if round_front:
+    lines = [occ.addLine(p0, p1)]
+    if front_end == "round":
         c, apex, p2 = p(a, 0.0, 0.0), p(front, 0.0, 0.0), p(a, r, 0.0)
         lines += [occ.addCircleArc(p1, c, apex), occ.addCircleArc(apex, c, p2)]
+    elif front_end == "sharp":
+        apex, p2 = p(front, 0.0, 0.0), p(a, r, 0.0)
+        lines += [occ.addLine(p1, apex), occ.addLine(apex, p2)]
     else:
         p2 = p(a, r, 0.0)
         lines.append(occ.addLine(p1, p2))
     p3 = p(b, r, 0.0)
     lines.append(occ.addLine(p2, p3))
-    if round_back:
+    if back_end == "round":
         c, apex = p(b, 0.0, 0.0), p(-back, 0.0, 0.0)
         lines += [occ.addCircleArc(p3, c, apex), occ.addCircleArc(apex, c, p0)]
+    elif back_end == "sharp":
+        apex = p(-back, 0.0, 0.0)
+        lines += [occ.addLine(p3, apex), occ.addLine(apex, p0)]
     else:
         lines.append(occ.addLine(p3, p0))
     return occ.addPlaneSurface([occ.addCurveLoop(lines)])
