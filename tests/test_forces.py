@@ -70,7 +70,9 @@ def test_kernels_equal_numpy_reference(effects):
     mesh = random_cells(1200, seed=11)
     mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0, eps_theta=0.02,
                    regularization="paper")
-    sim = Simulation(mesh, mat, effects=effects)
+    # parallel launches from the start: the set-up's forces come from the pass under
+    # test (one compile; a mesh stepping in serial batches would compile that kernel too)
+    sim = Simulation(mesh, mat, effects=effects, serial_below=0)
     cal = sim.cal
     eps_p, alive = _bond_states_case(mesh, 4)
     for e in range(3):  # a broken bond keeps eps_p = eps_f
@@ -119,7 +121,9 @@ def test_cell_softening_kernels_equal_numpy_reference(effects, update):
     forces, trapezoidal dissipation), failures and dead cells, against the reference."""
     mesh = random_cells(1200, seed=12)
     mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0, eps_theta=0.02)
-    sim = Simulation(mesh, mat, effects=effects)
+    # parallel launches from the start: the set-up's forces come from the pass under
+    # test (one compile; a mesh stepping in serial batches would compile that kernel too)
+    sim = Simulation(mesh, mat, effects=effects, serial_below=0)
     cal = sim.cal
     assert cal.cell_softening and sim.cell_softening
     m = mesh.n_cells

@@ -38,7 +38,9 @@ def test_tetrahedron_kernels_equal_numpy_reference():
     mesh = random_tets(600, seed=4)
     mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0,
                    eps_theta=0.02, regularization="paper")
-    sim = Simulation(mesh, mat)
+    # parallel launches from the start: the set-up's forces come from the pass under
+    # test (one compile; a mesh stepping in serial batches would compile that kernel too)
+    sim = Simulation(mesh, mat, serial_below=0)
     cal = sim.cal
     eps_p, alive = _states(mesh.n_cells, 3)
     rng = np.random.default_rng(9)
@@ -71,7 +73,9 @@ def test_tetrahedron_cell_softening_equals_numpy_reference():
     work), against the reference."""
     mesh = random_tets(600, seed=5)
     mat = Material(E=30e9, nu=0.2, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=3000.0, eps_theta=0.02)
-    sim = Simulation(mesh, mat)
+    # parallel launches from the start: the set-up's forces come from the pass under
+    # test (one compile; a mesh stepping in serial batches would compile that kernel too)
+    sim = Simulation(mesh, mat, serial_below=0)
     cal = sim.cal
     m = mesh.n_cells
     rng = np.random.default_rng(6)

@@ -60,6 +60,19 @@ class FieldSet:
     def finalize(self):
         self._tree = self._fb.finalize()
         self._fb = None
+        self._fill_kernels = {}
+
+    def fill(self, names, values=None):
+        """Fill the fields ``names`` (their whole capacity) with ``values`` (a number per
+        field, default 0) in one launch: one kernel per FieldSet and set of names, where
+        Taichi's own ``field.fill`` compiles a kernel per field (~10 ms each to materialise
+        and load, per pooled slot)."""
+        names = tuple(names)
+        kernel = self._fill_kernels.get(names)
+        if kernel is None:
+            kernel = self._fill_kernels[names] = _fill_kernel(tuple(self.fields[n] for n in names))
+        v = np.zeros(len(names)) if values is None else np.asarray(values, np.float64)
+        kernel(v)
 
     def destroy(self):
         """Free the fields' memory (kernels compiled for them must not run again)."""
@@ -126,8 +139,7 @@ class Model(FieldSet):
         offsets, entries = incidence
         v.node_offsets.from_numpy(offsets.astype(np.int32))
         v.node_entries.from_numpy(np.asarray(entries, np.int32))
-        for name in ("bc_kind", "bc_group", "bc_base", "bc_dir"):
-            self.fields[name].fill(0)  # FREE
+        self.fill(("bc_kind", "bc_group", "bc_base", "bc_dir"))  # FREE
 
 
 class State(FieldSet):
@@ -171,8 +183,8 @@ class State(FieldSet):
         self.all_alive = cell.all_alive
 
     def reset(self):
-        for name, f in self.fields.items():
-            f.fill(self.all_alive if name == "alive" else 0)
+        names = tuple(self.fields)
+        self.fill(names, [self.all_alive if name == "alive" else 0 for name in names])
 
 
 class FieldView:
@@ -244,6 +256,20 @@ class Sized:
     def from_numpy(self, arrays: dict):
         for name in self.checkpoint_fields:
             getattr(self, name).from_numpy(arrays[name])
+
+
+def _fill_kernel(fields):
+    """A kernel filling each of ``fields`` with its value of a float64 array (exact for the
+    alive bits: below 2^53)."""
+
+    def fill(values):
+        for q in ti.static(range(len(fields))):
+            for I in ti.grouped(fields[q]):
+                fields[q][I] = ti.cast(values[q], fields[q].dtype)
+
+    # set here, not in the signature: this module's annotations are strings
+    fill.__annotations__ = {"values": ti.types.ndarray(dtype=ti.f64, ndim=1)}
+    return ti.kernel(fill)
 
 
 def counts(cell, n: int, m: int) -> dict:
