@@ -129,3 +129,31 @@ def test_taichi_errors_keep_their_source_hints():
     assert "test_pool.py" in msgs[0]
     assert "x + also_not_defined" in msgs[1] and "not_defined_anywhere" not in msgs[1]
     assert msgs[2] == msgs[0]
+
+
+def test_one_kernel_fills_a_field_set():
+    """FieldSet.fill: every field of the names given, scalar or vector, float or integer
+    (the alive bits of a tetrahedron exactly), over its whole capacity; the others keep
+    their values."""
+    import taichi as ti
+
+    from ti_swdvib import runtime
+    from ti_swdvib.state import FieldSet
+
+    runtime.ensure("cpu", "f64")
+    fs = FieldSet({"node": 7, "cell": 5})
+    fs.add("a", ti.f64, "node")
+    fs.add("b", ti.f64, "cell", 3)
+    fs.add("bits", ti.i32, "cell")
+    fs.add("ids", ti.i32, "node", 2)
+    fs.finalize()
+    fs.ids.from_numpy(np.full((7, 2), 9, np.int32))
+    fs.fill(("a", "b", "bits"), [1.25, -3.5, (1 << 19) - 1])
+    assert (fs.a.to_numpy() == 1.25).all() and fs.a.to_numpy().shape == (7,)
+    assert (fs.b.to_numpy() == -3.5).all() and fs.b.to_numpy().shape == (5, 3)
+    assert (fs.bits.to_numpy() == (1 << 19) - 1).all()
+    assert (fs.ids.to_numpy() == 9).all()
+    fs.fill(("ids", "a"))
+    assert (fs.ids.to_numpy() == 0).all() and (fs.a.to_numpy() == 0).all()
+    assert (fs.b.to_numpy() == -3.5).all()
+    fs.destroy()
