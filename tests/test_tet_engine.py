@@ -160,13 +160,13 @@ def test_p_wave_speed_of_a_3d_bar_within_1_percent():
 G_F_BAR = 60.0
 
 
-def _pull_apart(W, H, h):
+def _pull_apart(W, H, h, **kw):
     """A W x W x H bar (box mesh h) pulled fast at its top until it comes apart
-    (regularization "cell", cell flow, dt_safety 0.5): (energies, final / peak reaction,
-    fracture energy / (G_F x section))."""
+    (regularization "cell", cell flow, dt_safety 0.5; ``kw`` to the Simulation): (energies,
+    final / peak reaction, fracture energy / (G_F x section))."""
     mesh = box(W, W, H, h)
     mat = Material(E=30e9, nu=0.2, rho=2700, eps_y=1e-3, eps_b=1.5e-3, alpha=0.2, G_F=G_F_BAR)
-    sim = Simulation(mesh, mat, dt_safety=0.5)
+    sim = Simulation(mesh, mat, dt_safety=0.5, **kw)
     X = mesh.points
     sim.fix(edge_nodes(X, "bottom"), "z")
     sim.fix(np.argmin(X.sum(1)), "xy")
@@ -187,7 +187,9 @@ def test_a_small_3d_bar_cracks_with_the_energy_balanced():
     energy in = stored + kinetic + dissipated, measured 2.0e-3 (the error of the onsets' and
     the flow's dissipation, which falls with dt); it comes apart; a crack crossed it
     (fracture energy 2.32 x G_F x section, a band several cells wide)."""
-    e, final, ratio = _pull_apart(0.006, 0.018, 2e-3)
+    # parallel launches: the pass the reference test above compiles (one 3D cell-flow
+    # compile, ~50 s cold, for the default suite instead of two)
+    e, final, ratio = _pull_apart(0.006, 0.018, 2e-3, serial_below=0)
     assert abs(e["balance_error"]) < 3e-3, e["balance_error"]
     assert final < 0.05
     assert 1.0 < ratio < 3.5, ratio
