@@ -74,19 +74,24 @@ def test_calibration_constants_and_crack_band_limit():
 
 def _uniaxial_path(sim, strains, nu):
     """Affine uniaxial (x) strains with lateral contraction nu, one update pass each:
-    rows (force on node 1 in x, released, stored, plastic, work done on the cell) [N, J]."""
+    rows (force on node 1 in x, released, stored, plastic, work done on the cell) [N, J];
+    stored and plastic energy are taken at the last strain only (NaN before: the energy
+    pass each step cost half the test's time)."""
     X = sim.points
     out = []
     work, u_prev, f_prev = 0.0, np.zeros_like(X), np.zeros_like(X)
-    for e in strains:
+    for i, e in enumerate(strains):
         u = np.stack([e * X[:, 0], -nu * e * X[:, 1]], 1)
         sim.set_displacements(u)
         f = sim.internal_forces()
         work -= 0.5 * ((f + f_prev) * (u - u_prev)).sum()  # trapezoid, -f is the load
         u_prev, f_prev = u, f
-        en = sim.energies()
-        out.append((f[1, 0], float(sim.state.released.to_numpy().sum()), en["stored"],
-                    en["plastic"], work))
+        stored = plastic = math.nan
+        if i == len(strains) - 1:
+            en = sim.energies()
+            stored, plastic = en["stored"], en["plastic"]
+        out.append((f[1, 0], float(sim.state.released.to_numpy().sum()), stored, plastic,
+                    work))
     return np.array(out)
 
 
