@@ -7,6 +7,7 @@ and simulations made before it refuse further use with a clear error.
 from __future__ import annotations
 
 import os
+import weakref
 
 from .errors import InputError
 
@@ -47,29 +48,48 @@ def _memoize_source_lookups():
     if getattr(ki, "_ti_swdvib_memo", False):
         return
     ki._ti_swdvib_memo = True
-    if callable(getattr(ki, "getsourcelines", None)) and callable(getattr(ki, "getsourcefile", None)):
-        lines, file = functools.lru_cache(maxsize=None)(ki.getsourcelines), \
-            functools.lru_cache(maxsize=None)(ki.getsourcefile)
-        ki.getsourcelines = lambda f: (list(lines(f)[0]), lines(f)[1])
-        ki.getsourcefile = file
+    # keyed weakly by the Python function: a kernel made for one pooled slot (a closure
+    # over its fields) is not kept alive by the memo once the slot is gone
+    sources: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+    hints: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    def memo(table, func, make):
+        try:
+            return table[func]
+        except KeyError:
+            table[func] = value = make(func)
+            return value
+        except TypeError:  # not weakly referable: no memo
+            return make(func)
+
+    get_lines, get_file = getattr(ki, "getsourcelines", None), getattr(ki, "getsourcefile", None)
+    if callable(get_lines) and callable(get_file):
+        def source(func):  # (lines, first line number, file)
+            lines, start = get_lines(func)
+            return tuple(lines), start, get_file(func)
+
+        def source_lines(func):
+            lines, start, _ = memo(sources, func, source)
+            return list(lines), start
+
+        ki.getsourcelines = source_lines
+        ki.getsourcefile = lambda func: memo(sources, func, source)[2]
     ctx_class = getattr(au, "ASTTransformerContext", None)
     if ctx_class is not None and callable(getattr(ctx_class, "get_pos_info", None)):
         pos_info = ctx_class.get_pos_info
-        hints: dict = {}
 
         def memo_pos_info(self, node):
             # the hint is a function of the func's source and the node's place in it
             body = getattr(node, "body", None)
-            key = (getattr(self.func, "func", None), self.file, self.lineno_offset, self.indent,
-                   type(node).__name__, node.lineno, node.end_lineno, node.col_offset,
-                   node.end_col_offset, body[0].lineno if isinstance(body, list) and body else None)
+            key = (self.file, self.lineno_offset, self.indent, type(node).__name__,
+                   node.lineno, node.end_lineno, node.col_offset, node.end_col_offset,
+                   body[0].lineno if isinstance(body, list) and body else None)
+            table = memo(hints, getattr(self.func, "func", None), lambda f: {})
             try:
-                return hints[key]
+                return table[key]
             except KeyError:
-                hints[key] = text = pos_info(self, node)
+                table[key] = text = pos_info(self, node)
                 return text
-            except TypeError:  # something unhashable: no memo
-                return pos_info(self, node)
 
         ctx_class.get_pos_info = memo_pos_info
     if getattr(au, "TextWrapper", None) is not textwrap.TextWrapper:
