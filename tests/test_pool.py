@@ -157,4 +157,3 @@ def test_one_kernel_fills_a_field_set():
     assert (fs.ids.to_numpy() == 0).all() and (fs.a.to_numpy() == 0).all()
     assert (fs.b.to_numpy() == -3.5).all()
     fs.destroy()
-
