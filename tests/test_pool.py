@@ -35,11 +35,12 @@ def test_later_simulations_reuse_the_compiled_passes():
     _pulled(grid(12, 12, 0.02, 0.02), ROCK, steps=10)
     gc.collect()
     made = pool.stats()["made"]
-    for nx, mat in ((20, SOFT), (7, ROCK), (30, ROCK), (16, SOFT)):
+    for nx, mat in ((20, SOFT), (7, ROCK), (30, ROCK), (16, SOFT), (60, ROCK)):
         sim = _pulled(grid(nx, nx + 3, 0.03, 0.04, jitter=0.2), mat, steps=20)
         assert sim.n_cells == 2 * nx * (nx + 3)
         del sim
-    # one slot served every mesh and material of this effect set: nothing compiled again
+    # one slot served every mesh (288 to 7,560 cells) and material of this effect set:
+    # nothing compiled again
     assert pool.stats()["made"] == made
 
 
@@ -157,3 +158,25 @@ def test_one_kernel_fills_a_field_set():
     assert (fs.ids.to_numpy() == 0).all() and (fs.a.to_numpy() == 0).all()
     assert (fs.b.to_numpy() == -3.5).all()
     fs.destroy()
+
+
+def test_views_move_only_the_mesh_entries():
+    """A small mesh in a large slot: reads give its entries only, writes leave the rest of
+    the capacity alone, scalar and vector, float and integer fields alike."""
+    sim = Simulation(grid(5, 4, 0.01, 0.008), ROCK)
+    u = sim.state.u
+    assert u.field.shape[0] > 1000 * u.count  # the slot is far larger than the mesh
+    tail = u.field[u.count]
+    new = np.arange(60, dtype=float).reshape(30, 2) * 1e-6
+    u.from_numpy(new)
+    assert np.array_equal(u.to_numpy(), new) and u.to_numpy().dtype == np.float64
+    assert list(u.field[u.count]) == list(tail)
+    alive = sim.state.alive
+    bits = np.arange(40, dtype=np.int32)
+    alive.from_numpy(bits)
+    assert np.array_equal(alive.to_numpy(), bits) and alive.to_numpy().dtype == np.int32
+    eps = sim.state.eps_p
+    eps.from_numpy(np.full((40, 3), 2.5e-4))
+    assert eps.to_numpy().shape == (40, 3) and (eps.to_numpy() == 2.5e-4).all()
+    with pytest.raises(ValueError, match="shape"):
+        eps.from_numpy(np.zeros((40, 2)))

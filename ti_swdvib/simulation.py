@@ -98,7 +98,7 @@ class Simulation:
         slot = self._lease.slot
         sizes = counts(self.cell, n, m)
         slot.model.load(self.points, self.cells, self.cal, incidence, self.real, sizes)
-        slot.state.reset()
+        slot.state.reset(sizes)
         slot.forces.set_law(self.cal, dt)
         #: the Model and State fields cut to this mesh (``sim.state.u.to_numpy()`` is (n, 2))
         self.model = Sized(slot.model, sizes, self._lease)

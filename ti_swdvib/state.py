@@ -62,17 +62,20 @@ class FieldSet:
         self._fb = None
         self._fill_kernels = {}
 
-    def fill(self, names, values=None):
-        """Fill the fields ``names`` (their whole capacity) with ``values`` (a number per
-        field, default 0) in one launch: one kernel per FieldSet and set of names, where
-        Taichi's own ``field.fill`` compiles a kernel per field (~10 ms each to materialise
-        and load, per pooled slot)."""
+    def fill(self, names, values=None, counts=None):
+        """Fill the fields ``names`` with ``values`` (a number per field, default 0) in one
+        launch: one kernel per FieldSet and set of names, where Taichi's own ``field.fill``
+        compiles a kernel per field (~10 ms each to materialise and load, per pooled slot).
+        ``counts`` (size kind -> entries, as ``counts()`` gives them): only the entries a
+        mesh uses; default the whole capacity."""
         names = tuple(names)
         kernel = self._fill_kernels.get(names)
         if kernel is None:
             kernel = self._fill_kernels[names] = _fill_kernel(tuple(self.fields[n] for n in names))
         v = np.zeros(len(names)) if values is None else np.asarray(values, np.float64)
-        kernel(v)
+        rows = [self.fields[n].shape[0] if counts is None else
+                min(int(counts[self.sizes[n]]), self.fields[n].shape[0]) for n in names]
+        kernel(v, np.asarray(rows, np.int32))
 
     def destroy(self):
         """Free the fields' memory (kernels compiled for them must not run again)."""
@@ -139,7 +142,7 @@ class Model(FieldSet):
         offsets, entries = incidence
         v.node_offsets.from_numpy(offsets.astype(np.int32))
         v.node_entries.from_numpy(np.asarray(entries, np.int32))
-        self.fill(("bc_kind", "bc_group", "bc_base", "bc_dir"))  # FREE
+        self.fill(("bc_kind", "bc_group", "bc_base", "bc_dir"), None, counts)  # FREE
 
 
 class State(FieldSet):
@@ -182,9 +185,11 @@ class State(FieldSet):
         self.finalize()
         self.all_alive = cell.all_alive
 
-    def reset(self):
+    def reset(self, counts=None):
+        """Every field to its initial value (alive: all bonds and corners), over the
+        entries of ``counts`` (default the whole capacity)."""
         names = tuple(self.fields)
-        self.fill(names, [self.all_alive if name == "alive" else 0 for name in names])
+        self.fill(names, [self.all_alive if name == "alive" else 0 for name in names], counts)
 
 
 class FieldView:
@@ -200,19 +205,26 @@ class FieldView:
         return (self.count,)
 
     def to_numpy(self):
-        a = self.field.to_numpy()
-        return a if len(a) == self.count else np.ascontiguousarray(a[:self.count])
+        f = self.field
+        if len(f.shape) != 1 or f.shape[0] == self.count:
+            return f.to_numpy()
+        out = np.empty((self.count,) + ((f.n,) if hasattr(f, "n") else ()), _np_of(f.dtype))
+        if self.count:
+            _copy("read")(f, out, self.count)
+        return out
 
     def from_numpy(self, arr):
         arr = np.asarray(arr)
         if arr.shape[:1] != (self.count,):
             raise ValueError(f"expected {self.count} rows, got an array of shape {arr.shape}")
-        cap = self.field.shape[0]
-        if cap != self.count:  # the tail past the mesh is never read
-            full = np.zeros((cap,) + arr.shape[1:], arr.dtype)
-            full[:self.count] = arr
-            arr = full
-        self.field.from_numpy(np.ascontiguousarray(arr))
+        f = self.field
+        if len(f.shape) != 1 or f.shape[0] == self.count:
+            f.from_numpy(np.ascontiguousarray(arr))
+        elif self.count:  # the tail past the mesh is never read
+            want = (self.count,) + ((f.n,) if hasattr(f, "n") else ())
+            if arr.shape != want:
+                raise ValueError(f"expected an array of shape {want}, got {arr.shape}")
+            _copy("write")(f, np.ascontiguousarray(arr, _np_of(f.dtype)), self.count)
 
     def fill(self, value):
         self.field.fill(value)
@@ -262,14 +274,55 @@ def _fill_kernel(fields):
     """A kernel filling each of ``fields`` with its value of a float64 array (exact for the
     alive bits: below 2^53)."""
 
-    def fill(values):
+    def fill(values, rows):
         for q in ti.static(range(len(fields))):
-            for I in ti.grouped(fields[q]):
-                fields[q][I] = ti.cast(values[q], fields[q].dtype)
+            for i in range(rows[q]):
+                fields[q][i] = ti.cast(values[q], fields[q].dtype)
 
     # set here, not in the signature: this module's annotations are strings
-    fill.__annotations__ = {"values": ti.types.ndarray(dtype=ti.f64, ndim=1)}
+    fill.__annotations__ = {"values": ti.types.ndarray(dtype=ti.f64, ndim=1),
+                            "rows": ti.types.ndarray(dtype=ti.i32, ndim=1)}
     return ti.kernel(fill)
+
+
+def _copy_kernels():
+    """(read, write): the first ``count`` entries of a 1D field into / from an ndarray
+    (count, [width]); one instantiation per field, like Taichi's to_numpy and from_numpy,
+    but moving only the entries a mesh uses, not the slot's whole capacity."""
+
+    def read(f, out, count):
+        for i in range(count):
+            if ti.static(hasattr(f, "n")):
+                for c in ti.static(range(f.n)):
+                    out[i, c] = f[i][c]
+            else:
+                out[i] = f[i]
+
+    def write(f, src, count):
+        for i in range(count):
+            if ti.static(hasattr(f, "n")):
+                for c in ti.static(range(f.n)):
+                    f[i][c] = src[i, c]
+            else:
+                f[i] = src[i]
+
+    read.__annotations__ = {"f": ti.template(), "out": ti.types.ndarray(), "count": ti.i32}
+    write.__annotations__ = {"f": ti.template(), "src": ti.types.ndarray(), "count": ti.i32}
+    return ti.kernel(read), ti.kernel(write)
+
+
+_COPY: dict = {}
+
+
+def _copy(kind: str):
+    """The read or write kernel of the current Taichi runtime (made once per runtime)."""
+    from . import runtime
+    epoch = runtime.epoch()
+    if _COPY.get("epoch") != epoch:
+        _COPY.clear()
+        _COPY["epoch"] = epoch
+        _COPY["read"], _COPY["write"] = _copy_kernels()
+    return _COPY[kind]
 
 
 def counts(cell, n: int, m: int) -> dict:
@@ -280,6 +333,15 @@ def counts(cell, n: int, m: int) -> dict:
 
 def _np(real):
     return np.float32 if real == ti.f32 else np.float64
+
+
+def _np_of(dtype):
+    """The numpy dtype of a field's Taichi dtype."""
+    for t, n in ((ti.f64, np.float64), (ti.f32, np.float32), (ti.i32, np.int32),
+                 (ti.i64, np.int64), (ti.u32, np.uint32), (ti.u64, np.uint64)):
+        if dtype == t:
+            return n
+    raise TypeError(f"no numpy dtype for {dtype}")
 
 
 def bind_fields(obj, cell, *sources):
