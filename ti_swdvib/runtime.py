@@ -84,7 +84,10 @@ def _memoize_source_lookups():
             key = (self.file, self.lineno_offset, self.indent, type(node).__name__,
                    node.lineno, node.end_lineno, node.col_offset, node.end_col_offset,
                    body[0].lineno if isinstance(body, list) and body else None)
-            table = memo(hints, getattr(self.func, "func", None), lambda f: {})
+            table = self.__dict__.get("_ti_swdvib_hints")  # one weak lookup per transform
+            if table is None:
+                table = memo(hints, getattr(self.func, "func", None), lambda f: {})
+                self.__dict__["_ti_swdvib_hints"] = table
             try:
                 return table[key]
             except KeyError:
