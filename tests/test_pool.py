@@ -98,19 +98,18 @@ def test_views_cut_fields_to_the_mesh():
 
 
 def test_taichi_errors_keep_their_source_hints():
-    """runtime memoises Taichi's source lookups and hint formatting (materialising the
+    """runtime memoises Taichi's source lookups and source hints (materialising the
     passes is about a third faster); a kernel with an error still names its file and line
     and points at the expression, and two kernels with errors on different lines get
     their own hints."""
-    import textwrap
-
     import taichi as ti
     from taichi.lang.ast import ast_transformer_utils as au
 
     from ti_swdvib import runtime
 
     runtime.ensure("cpu", "f64")
-    assert au.TextWrapper is not textwrap.TextWrapper  # the memo is in place
+    # the memo is in place
+    assert au.ASTTransformerContext.get_pos_info.__name__ == "memo_pos_info"
 
     @ti.kernel
     def first() -> ti.i32:

@@ -19,17 +19,17 @@ import weakref
 from . import runtime
 from .state import Model, State, counts
 
-#: smallest capacity (cells, nodes) a slot is made with. The compiled passes hold the
-#: fields' sizes, so each capacity compiles (and caches) its own kernels: one capacity for
-#: every mesh up to 65,536 cells and nodes (every scene's default, the tests', a refinement
-#: sequence's first levels) means those compile once. Reads, writes and resets move only
-#: the entries a mesh uses, so a small mesh in a large slot costs memory (~28 MB a 2D
-#: slot in f64), not time.
-MIN_CAPACITY = 1 << 16
 #: a slot up to this capacity serves any smaller mesh; a larger slot serves meshes of at
 #: least 1/REUSE_RATIO of it (its memory would be mostly idle)
 REUSE_FLOOR = 1 << 16
 REUSE_RATIO = 8
+#: smallest capacity (cells, nodes) a slot is made with: REUSE_FLOOR, the one capacity of
+#: every mesh up to 65,536 cells and nodes (every scene's default, the tests', a refinement
+#: sequence's first levels). The compiled passes hold the fields' sizes, so each capacity
+#: compiles (and caches) its own kernels; with one, those meshes compile once. Reads,
+#: writes and resets move only the entries a mesh uses, so a small mesh in a large slot
+#: costs memory (~28 MB a 2D slot in f64), not time.
+MIN_CAPACITY = REUSE_FLOOR
 
 _slots: list = []
 _stats = {"made": 0, "reused": 0, "destroyed": 0}

@@ -38,10 +38,7 @@ def _memoize_source_lookups():
     source line) for every AST node it transforms, whether or not an error ever shows it:
     together about half the time it takes to materialise our passes. Both are pure within a
     process and recur many times (static loops, inlined funcs), so they are memoised: the
-    same source and the same text, each looked up once."""
-    import functools
-    import textwrap
-
+    same source and the same text, each made once per function and place in it."""
     from taichi.lang import kernel_impl as ki
     from taichi.lang.ast import ast_transformer_utils as au
 
@@ -95,20 +92,6 @@ def _memoize_source_lookups():
                 return text
 
         ctx_class.get_pos_info = memo_pos_info
-    if getattr(au, "TextWrapper", None) is not textwrap.TextWrapper:
-        return  # a Taichi that formats its hints otherwise
-
-    @functools.lru_cache(maxsize=1 << 16)
-    def wrap80(text):
-        return tuple(textwrap.TextWrapper(width=80).wrap(text))
-
-    class MemoWrapper(textwrap.TextWrapper):
-        def wrap(self, text):
-            if self.width == 80 and type(text) is str:
-                return list(wrap80(text))
-            return super().wrap(text)
-
-    au.TextWrapper = MemoWrapper
 
 
 def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = None) -> int:

@@ -123,7 +123,7 @@ class Model(FieldSet):
     def load(self, points, cells, cal, incidence, real, counts):
         """Write a mesh and its calibration into the fields (padded to the capacity)."""
         v = Sized(self, counts)
-        npr = _np(real)
+        npr = _np_of(real)
         self.n_nodes[0], self.n_cells[0] = len(points), len(cells)
         v.X.from_numpy(points.astype(npr))
         v.mass.from_numpy(cal.node_mass.astype(npr))
@@ -142,7 +142,7 @@ class Model(FieldSet):
         offsets, entries = incidence
         v.node_offsets.from_numpy(offsets.astype(np.int32))
         v.node_entries.from_numpy(np.asarray(entries, np.int32))
-        self.fill(("bc_kind", "bc_group", "bc_base", "bc_dir"), None, counts)  # FREE
+        self.fill(("bc_kind", "bc_group", "bc_base", "bc_dir"), counts=counts)  # FREE
 
 
 class State(FieldSet):
@@ -329,10 +329,6 @@ def counts(cell, n: int, m: int) -> dict:
     """The entries of each size kind a mesh of n nodes and m cells uses."""
     return {"node": n, "cell": m, "corner": m * cell.NV, "entry": m * cell.NV,
             "offset": n + 1, "one": 1}
-
-
-def _np(real):
-    return np.float32 if real == ti.f32 else np.float64
 
 
 def _np_of(dtype):
