@@ -24,8 +24,9 @@ def test_the_lattice_follows_the_cell_law_up_to_its_peak():
     of the cell law (slope E' h_p / (1 + h_p)) to f_t at eps_pk. Measured: the stress leads
     the law by what the quasi-static loading (0.3 1/s) adds to the reaction, 2.2 % at
     0.5 eps_y falling to 0.8 % at 0.95 eps_pk (1.2 % at most past 1.1 eps_y): the slope
-    changes where the law's does; the peak 0.970 f_t at 0.943 eps_pk
-    (the cells the isotropic fit cannot make isotropic strain 5 % more and soften first).
+    changes where the law's does; the peak 0.990 f_t at 0.974 eps_pk (0.970 f_t at 0.943
+    eps_pk with onset "local": the cells the isotropic fit cannot make isotropic strain 5 %
+    more and soften first).
     With bond flow the same lattice peaks at 0.87 f_t."""
     run, e, s = _curve()
     cal, m = run.sim.cal, run.sim.material
@@ -40,8 +41,8 @@ def test_the_lattice_follows_the_cell_law_up_to_its_peak():
     assert np.all(err[elastic] > 0) and err[elastic].max() < 0.03, err[elastic].max()
     assert err[hardening].max() < 0.014, err[hardening].max()
     peak = s.max()
-    assert peak / f_t == pytest.approx(0.970, abs=0.005)
-    assert e[np.argmax(s)] / eps_pk == pytest.approx(0.943, abs=0.02)
+    assert peak / f_t == pytest.approx(0.990, abs=0.005)
+    assert e[np.argmax(s)] / eps_pk == pytest.approx(0.974, abs=0.02)
     bond, _, s_b = _curve(plastic_flow="bond")
     assert not bond.sim.cell_flow
     assert s_b.max() / f_t == pytest.approx(0.872, abs=0.01)

@@ -144,7 +144,11 @@ def test_cell_softening_kernels_equal_numpy_reference(effects, update):
     assert np.abs(f - f_ref).max() <= 1e-11 * np.abs(f_ref).max()
     if update:
         assert np.array_equal(S.alive.to_numpy(), al_ref)
-        assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 1e-12 * np.abs(ep_ref).max()
+        # 5e-12: the yield criterion reads the strain through the cell's correction
+        # (Calibration.onset, far from the identity on these disconnected cells), one more
+        # matrix product summed in another order than numpy's
+        assert cal.onset is not None and np.abs(cal.onset - np.eye(3)).max() > 0.1
+        assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 5e-12 * np.abs(ep_ref).max()
         assert np.abs(S.released.to_numpy() - rel_ref).max() <= 1e-10 * np.abs(rel_ref).max()
         names = ("kappa", "kappa_f", "w0")
         if sim.cell_flow:  # the default with plasticity: the cells yield as a whole

@@ -77,10 +77,46 @@ def test_slit_specimen(dip):
 
 
 def test_slit_specimen_is_deterministic():
+    # gmsh itself, twice: the mesh cache relies on this
+    geo.clear_mesh_cache()
     a = geo.slit_specimen(W, H, L_CRACK, 30.0, H_FAR)
+    geo.clear_mesh_cache()
     b = geo.slit_specimen(W, H, L_CRACK, 30.0, H_FAR)
     np.testing.assert_array_equal(a.points, b.points)
     np.testing.assert_array_equal(a.cells, b.cells)
+
+
+def test_mesh_cache_hands_out_private_copies_and_meshes_each_geometry_once(monkeypatch):
+    import gmsh
+
+    calls = []
+    generate = gmsh.model.mesh.generate
+    monkeypatch.setattr(gmsh.model.mesh, "generate", lambda dim=3: calls.append(dim) or generate(dim))
+    geo.clear_mesh_cache()
+    a = geo.slit_specimen(W, H, L_CRACK, 30.0, H_FAR, h_tip=2e-3)
+    b = geo.slit_specimen(W, H, L_CRACK, np.float64(30.0), H_FAR, h_tip=2e-3)
+    assert len(calls) == 1  # the same arguments (a numpy scalar is its float): one gmsh run
+    assert a is not b and a.points is not b.points and a.crack is not b.crack
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.cells, b.cells)
+    np.testing.assert_array_equal(a.tips, b.tips)
+    assert a.crack["dip"] == b.crack["dip"] == 30.0
+    # a copy changed by its user does not change the next one
+    b.points[0] += 1.0
+    b.tips[:] = 0.0
+    c = geo.slit_specimen(W, H, L_CRACK, 30.0, H_FAR, h_tip=2e-3)
+    np.testing.assert_array_equal(c.points, a.points)
+    np.testing.assert_array_equal(c.tips, a.tips)
+    # other arguments are another mesh; a failed call is not kept
+    d = geo.slit_specimen(W, H, L_CRACK, 45.0, H_FAR, h_tip=2e-3)
+    assert len(calls) == 2
+    assert d.crack["dip"] == 45.0 and not np.array_equal(d.tips, a.tips)
+    for _ in range(2):
+        with pytest.raises(InputError):
+            geo.slit_specimen(W, H, 2 * W, 90.0, H_FAR)
+    geo.clear_mesh_cache()
+    geo.slit_specimen(W, H, L_CRACK, 30.0, H_FAR, h_tip=2e-3)
+    assert len(calls) == 3
 
 
 def test_slit_specimen_options():
@@ -345,6 +381,7 @@ def test_works_off_the_main_thread():
 def test_keeps_a_caller_gmsh_session():
     import gmsh
 
+    geo.clear_mesh_cache()  # so that gmsh does mesh it
     gmsh.initialize(readConfigFiles=False, interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 0)

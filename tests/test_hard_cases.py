@@ -126,9 +126,9 @@ def test_sliver_cells_pulled_to_failure():
     (3.15e-8 s vs 3.73e-7 s), stays below the exact 2/omega_max (3.65e-8 s, ratio 0.86), and
     a step 5 % above the exact bound blows up. Pulled at dt = critical_dt to failure
     (10000 steps, 59 of 504 bonds broken): worst |balance| 0.006 % with the Cauchy-Born
-    calibration, 1.66 % with the isotropic fit (the default: the right-angled cells of this
-    grid cannot be isotropic with non-negative stiffnesses, and the sliver's fitted
-    corners are stiff)."""
+    calibration, 2.8 % with the isotropic fit and the corrected onset (the defaults; 1.66 %
+    with onset "local": the right-angled cells of this grid cannot be isotropic with
+    non-negative stiffnesses, and the sliver's fitted corners are stiff)."""
     W, H, n = 0.01, 0.02, 6
     dx = W / n
     xs = np.linspace(0, W, n + 1)
@@ -150,7 +150,7 @@ def test_sliver_cells_pulled_to_failure():
     peak, _, _ = run_to_drop(sim, top, W, chunk=1000, balance=bal)
     assert np.all(np.isfinite(sim.displacements))
     assert peak > 0 and sim.broken_bonds() > 0
-    assert bal.worst < 0.025, bal.worst
+    assert bal.worst < 0.035, bal.worst
     # the bound is needed: just above the exact stable step the same lattice blows up
     probe = Simulation(mesh, ELASTIC, effects=("angles",), dt=sim.critical_dt)
     probe.dt = 1.05 * exact  # bypass the guard on purpose
@@ -342,10 +342,11 @@ def test_compression_to_5_percent_with_fracture_and_inverted_cells():
     Measured: the reaction is compressive and grows until the collapse; afterwards it stays
     ~0 (never tensile beyond 0.12 % of the peak); 87 % of the bonds broken; worst |balance|
     0.29 %. The inverted cells are all fully broken (their corners carry nothing): inverted
-    cells with live corners are checked in the next test."""
+    cells with live corners are checked in the next test. With onset "local": with the
+    corrected onset (the default) the same mesh splits without inverting a cell."""
     mesh = grid(8, 16, 0.01, 0.02, jitter=0.2)
-    sim, rows, bal, inverted = _compress(mesh, ROCK, ("angles", "plasticity", "fracture",
-                                                      "damping"))
+    sim, rows, bal, inverted = _compress(mesh, ROCK.replace(onset="local"),
+                                         ("angles", "plasticity", "fracture", "damping"))
     strain, R, broken = rows.T
     assert strain[-1] >= 0.05
     assert np.all(np.isfinite(sim.displacements)) and np.all(np.isfinite(sim.internal_forces()))

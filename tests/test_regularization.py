@@ -150,28 +150,35 @@ def test_one_cell_softens_once_dissipates_its_energy_and_matches_the_reference()
 
 def test_cell_softening_energy_balance_and_bulk_strength_pins():
     """uniaxial_tension with the rock material at three mesh sizes: the peak (bulk
-    strength) pinned as measured, every run's energy balance below 0.3 %, and the paper's
-    regularisation one parameter away (it climbs with refinement)."""
-    peaks = {}
-    for h in (4e-3, 3e-3, 2e-3):
-        run = load_scene("uniaxial_tension", h=h, strain_max=1.2e-3, quiet=True, **ROCK)
-        run.run(progress=False)
-        s = run.summary()
-        peaks[h] = s["peak_stress"]
-        assert s["energy_balance_error"] < 7e-3  # measured 5.3e-3, in the first loading steps
-        assert run.sim.cell_softening
+    strength) within 2 % of f_t and pinned as measured, every run's energy balance below
+    0.7 %, and the cells' own strain (onset "local") one parameter away."""
     f_t = Material(**ROCK).strength
-    # measured (fast-math f64, so relative 1e-5, not the last bits): 0.970 and 0.972 f_t
-    # with the isotropic fit and cell flow (Cauchy-Born and bond flow: 2.989212 and
-    # 3.090072 MPa, 0.83 and 0.86 f_t; the isotropic fit with bond flow 0.87 and 0.86): the
-    # cells that strain most (the fit's misfits) start to soften first (docs/physics.md)
-    assert peaks[4e-3] == pytest.approx(3.492578e6, rel=1e-5)
-    assert peaks[3e-3] == pytest.approx(3.500458e6, rel=1e-5)
-    assert peaks[2e-3] == pytest.approx(3.544306e6, rel=1e-5)  # 0.984 f_t
-    assert all(0.96 * f_t < p < f_t for p in peaks.values())
+    peaks = {}
+    for onset, sizes in (("corrected", (4e-3, 3e-3, 2e-3)), ("local", (4e-3,))):
+        for h in sizes:
+            run = load_scene("uniaxial_tension", h=h, strain_max=1.2e-3, quiet=True,
+                             onset=onset, **ROCK)
+            run.run(progress=False)
+            s = run.summary()
+            peaks[onset, h] = s["peak_stress"]
+            # measured 4.8e-3 at h 4 mm, in the first loading steps
+            assert s["energy_balance_error"] < 7e-3
+            assert run.sim.cell_softening
+            assert (run.sim.cal.onset is not None) == (onset == "corrected")
+    # measured (fast-math f64, so relative 1e-5, not the last bits). Corrected (the
+    # default): 0.990, 0.996 and 0.996 f_t. Local: 0.970, 0.972 and 0.984 f_t (3.492578,
+    # 3.500458, 3.544306 MPa; the first is pinned), the cells
+    # the isotropic fit cannot make isotropic, and their neighbours, strain up to 5-11 %
+    # more than the mean and start to soften first (docs/physics.md; Cauchy-Born and bond
+    # flow: 0.83 and 0.86 f_t)
+    assert peaks["corrected", 4e-3] == pytest.approx(3.563339e6, rel=1e-5)
+    assert peaks["corrected", 3e-3] == pytest.approx(3.585815e6, rel=1e-5)
+    assert peaks["corrected", 2e-3] == pytest.approx(3.587521e6, rel=1e-5)
+    assert all(0.98 * f_t < peaks["corrected", h] < f_t for h in (4e-3, 3e-3, 2e-3))
+    assert peaks["local", 4e-3] == pytest.approx(3.492578e6, rel=1e-5)
 
 
-@pytest.mark.parametrize("reg, peak", [("cell", 1.682983e6), ("paper", 2.575924e6)])
+@pytest.mark.parametrize("reg, peak", [("cell", 1.710376e6), ("paper", 2.575924e6)])
 def test_rock_tension_peak_pinned_for_both_regularizations(reg, peak):
     """The test mesh of rock_tension (dip 90), pinned as measured for both regularizations.
     With the history sampling of the engine before the cell regularization existed, the

@@ -98,7 +98,7 @@ def test_peak_stress_falls_as_the_dip_rises(local):
     assert peaks[0] > 1.1 * peaks[2], peaks
     # pinned as measured (regularization "cell", fast-math f64: relative 1e-5, a physics
     # change moves them by far more)
-    assert peaks == pytest.approx([3.448604e6, 1.767524e6, 1.673494e6], rel=1e-5)
+    assert peaks == pytest.approx([3.487509e6, 1.768497e6, 1.654507e6], rel=1e-5)
 
 
 def test_default_rate_is_quasi_static_on_the_coarse_mesh(local):

@@ -11,12 +11,20 @@ Meshing runs single-threaded with the Frontal-Delaunay algorithm, so the
 same arguments give the same mesh; tetrahedra are meshed with gmsh's Delaunay
 algorithm and optimized by its Netgen pass, which removes the slivers that
 would make the lattice softer (docs/physics_3d.md).
+
+Because the same arguments give the same mesh, each process keeps the last meshes it
+built (``MESH_CACHE_SIZE`` of them, ``MESH_CACHE_CELLS`` cells in all) and hands out
+copies: a sweep over material or loading parameters, a notebook that rebuilds its scene,
+or a test suite meshes each geometry once. ``clear_mesh_cache()`` empties it.
 """
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 import threading
+from collections import OrderedDict
 from contextlib import contextmanager
 
 import numpy as np
@@ -24,7 +32,8 @@ import numpy as np
 from .errors import InputError, MeshError
 from .mesh import Mesh
 
-__all__ = ["rectangle", "box", "slit_specimen", "plate_with_central_crack", "notched_beam"]
+__all__ = ["rectangle", "box", "slit_specimen", "plate_with_central_crack", "notched_beam",
+           "clear_mesh_cache"]
 
 # gmsh keeps global state and is not thread-safe: one model at a time per process.
 _GMSH_LOCK = threading.RLock()
@@ -39,6 +48,62 @@ _GRADING_LENGTHS = 2.0
 # Geometric lengths below this cannot be built: OpenCASCADE merges points closer than
 # its tolerance of 1e-7 m (a thinner slit or notch fails with "command not done").
 _MIN_LENGTH = 1e-6
+
+
+#: meshes a process keeps (geometry builder and arguments -> mesh), and the cells they
+#: may hold in all (a 2D mesh costs ~40 B a cell)
+MESH_CACHE_SIZE = 16
+MESH_CACHE_CELLS = 2_000_000
+_meshes: OrderedDict = OrderedDict()
+
+
+def clear_mesh_cache() -> None:
+    """Forget the meshes built so far: the next call of each builder runs gmsh."""
+    with _GMSH_LOCK:
+        _meshes.clear()
+
+
+def _key(value):
+    """A hashable key of a builder argument that equal arguments share; TypeError for an
+    argument of another kind (the call is then not cached)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return (type(value).__name__, value)
+    if isinstance(value, np.ndarray):
+        return ("array", value.shape, tuple(_key(v) for v in value.ravel().tolist()))
+    if isinstance(value, (tuple, list)):
+        return ("seq", tuple(_key(v) for v in value))
+    raise TypeError(f"no mesh cache key for {type(value).__name__}")
+
+
+def cached_mesh(builder):
+    """Decorate a mesh builder: a call with the arguments of an earlier one returns a copy
+    of that call's mesh (tips, crack and every other attribute included) instead of
+    meshing again. Calls that raise are not kept."""
+    name = f"{builder.__module__}.{builder.__qualname__}"
+
+    @functools.wraps(builder)
+    def build(*args, **kwargs):
+        try:
+            key = (name, _key(args), _key(sorted(kwargs.items())))
+            hash(key)
+        except TypeError:
+            return builder(*args, **kwargs)
+        with _GMSH_LOCK:
+            hit = _meshes.get(key)
+            if hit is not None:
+                _meshes.move_to_end(key)
+                return copy.deepcopy(hit)
+        mesh = builder(*args, **kwargs)
+        with _GMSH_LOCK:
+            _meshes[key] = copy.deepcopy(mesh)
+            while len(_meshes) > 1 and (len(_meshes) > MESH_CACHE_SIZE or sum(
+                    len(m.cells) for m in _meshes.values()) > MESH_CACHE_CELLS):
+                _meshes.popitem(last=False)
+        return mesh
+
+    return build
 
 
 # ----------------------------------------------------------------- checks
@@ -171,6 +236,7 @@ def _generate(gmsh, name: str, dim: int = 2) -> Mesh:
 
 
 # -------------------------------------------------------------- builders
+@cached_mesh
 def rectangle(width: float, height: float, h: float, *, origin=(0.0, 0.0)) -> Mesh:
     """Uniform triangle mesh of ``[x0, x0 + width] x [y0, y0 + height]``.
 
@@ -188,6 +254,7 @@ def rectangle(width: float, height: float, h: float, *, origin=(0.0, 0.0)) -> Me
         return _generate(gmsh, "rectangle")
 
 
+@cached_mesh
 def box(wx: float, wy: float, wz: float, h: float, *, origin=(0.0, 0.0, 0.0)) -> Mesh:
     """Uniform tetrahedron mesh of ``[x0, x0 + wx] x [y0, y0 + wy] x [z0, z0 + wz]``.
 
@@ -218,6 +285,7 @@ def _box_distance(p: np.ndarray, width: float, height: float) -> float:
     return float(min(p[0], width - p[0], p[1], height - p[1]))
 
 
+@cached_mesh
 def slit_specimen(width: float, height: float, crack_length: float, dip: float, h: float, *,
                   crack_width: float = 5e-4, center=None, h_tip: float | None = None,
                   refine_radius: float | None = None, crack_end: str = "square") -> Mesh:
@@ -375,6 +443,7 @@ def plate_with_central_crack(width: float, height: float, crack_length: float, h
     return slit_specimen(width, height, crack_length, 90.0, h, crack_width=crack_width, h_tip=h_tip)
 
 
+@cached_mesh
 def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
                  notch_width: float = 1e-3, h_tip: float | None = None,
                  notch_tip: str = "square") -> Mesh:

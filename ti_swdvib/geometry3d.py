@@ -43,7 +43,7 @@ import numpy as np
 
 from .errors import InputError, MeshError
 from .geometry import (_check_cell_count, _gmsh_model, _length, _number, _positive, _point,
-                       _set_size)
+                       _set_size, cached_mesh)
 from .mesh import Mesh
 
 __all__ = ["prism_with_flaw", "FLAWS"]
@@ -73,6 +73,7 @@ def _frame(dip: float):
     return direction, normal
 
 
+@cached_mesh
 def prism_with_flaw(width: float, depth: float, height: float, h: float, *,
                     flaw: str | None = "through", dip: float = 90.0,
                     flaw_length: float = 0.015, flaw_width: float = 5e-4,

@@ -26,6 +26,10 @@ REGULARIZATIONS = ("cell", "paper")
 CALIBRATIONS = ("isotropic", "cauchy-born")
 #: what yields: the cell as a whole (one plastic strain tensor) or each bond on its own
 PLASTIC_FLOWS = ("cell", "bond")
+#: what strain a cell's yield and softening criteria read (regularization "cell"): its own
+#: strain through the inverse of the lattice's strain concentration in it ("corrected") or
+#: its own strain as it is ("local"); docs/physics.md
+ONSETS = ("corrected", "local")
 #: bond directions of the orientation average in uniaxial_response
 _N_DIRECTIONS = 720
 
@@ -82,6 +86,15 @@ class Material:
               hardening set so that the homogeneous uniaxial peak (f_t at its strain) is the
               bond law's; "bond": each bond yields on its own (the paper's bond law). None
               (default): cell with regularization "cell", bond with "paper".
+    onset     what a triangle's yield and softening criteria read (regularization "cell"):
+              "corrected" (the default there) its strain through the inverse of the
+              concentration the lattice itself puts on it (``ti_swdvib.concentration``:
+              measured at set-up under uniform stress on the whole boundary, where the
+              body strains uniformly), so a cell the isotropic fit leaves anisotropic, or
+              its neighbour, does not start to soften before the body it stands for;
+              notches, cracks and supports still concentrate strain. "local": the cell's
+              own strain. Tetrahedra read their own strain (None means local for them;
+              "corrected" is refused).
     """
 
     E: float
@@ -99,6 +112,7 @@ class Material:
     f_t: float | None = None
     calibration: str | None = None
     plastic_flow: str | None = None
+    onset: str | None = None
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -141,15 +155,17 @@ class Material:
         if self.regularization not in REGULARIZATIONS:
             raise InputError("regularization", f"must be one of {', '.join(REGULARIZATIONS)} "
                              f"(got {self.regularization!r})")
-        if self.calibration is not None and self.calibration not in CALIBRATIONS:
-            raise InputError("calibration", f"must be one of {', '.join(CALIBRATIONS)} or None "
-                             f"(got {self.calibration!r})")
-        if self.plastic_flow is not None and self.plastic_flow not in PLASTIC_FLOWS:
-            raise InputError("plastic_flow", f"must be one of {', '.join(PLASTIC_FLOWS)} or "
-                             f"None (got {self.plastic_flow!r})")
-        if self.plastic_flow == "cell" and self.regularization != "cell":
-            raise InputError("plastic_flow", "cell needs regularization 'cell' (the cell "
-                             "softens as a whole after it yields as a whole)")
+        for name, allowed, cell_only, why in (
+                ("calibration", CALIBRATIONS, None, ""),
+                ("plastic_flow", PLASTIC_FLOWS, "cell",
+                 "the cell softens as a whole after it yields as a whole"),
+                ("onset", ONSETS, "corrected", "it corrects the cell's softening onset")):
+            value = getattr(self, name)
+            if value is not None and value not in allowed:
+                raise InputError(name, f"must be one of {', '.join(allowed)} or None "
+                                 f"(got {value!r})")
+            if cell_only is not None and value == cell_only and self.regularization != "cell":
+                raise InputError(name, f"{value} needs regularization 'cell' ({why})")
         if self.f_t is not None:
             set_("f_t", _number("f_t", self.f_t))
             if self.f_t <= 0:
@@ -183,6 +199,14 @@ class Material:
         if self.plastic_flow is not None:
             return self.plastic_flow
         return "cell" if self.regularization == "cell" else "bond"
+
+    @property
+    def onset_rule(self) -> str:
+        """What the cells' criteria read ("corrected" or "local"; ``onset`` None: corrected
+        with regularization "cell")."""
+        if self.onset is not None:
+            return self.onset
+        return "corrected" if self.regularization == "cell" else "local"
 
     # -- elastic constants --------------------------------------------------------------
     @staticmethod
@@ -556,6 +580,9 @@ def _calibrate_tetrahedra(m: Material, points, cells, plasticity, fracture, stri
                           relaxation) -> Calibration:
     """``calibrate`` for tetrahedra (docs/physics_3d.md)."""
     _check_nu_3d(m)
+    if m.onset == "corrected":
+        raise InputError("onset", "corrected is for triangles: a tetrahedron's criteria read "
+                         "its own strain (give local or None)")
     if relaxation not in RELAXATIONS:
         raise InputError("relaxation", f"must be one of {', '.join(RELAXATIONS)} "
                                        f"(got {relaxation!r})")
@@ -754,6 +781,10 @@ class Calibration:
     #: cell plastic flow (physics/flow.py): the cell yields at eps_y and hardens by h_p [-]
     cell_flow: bool = False
     h_p: float = 0.0
+    #: (m, 3, 3) the inverse of each triangle's strain concentration on (E00, E11, E01)
+    #: (onset "corrected", ti_swdvib.concentration), which its yield and softening criteria
+    #: apply to its strain; None: the identity
+    onset: np.ndarray | None = None
 
     @property
     def cell_softening(self) -> bool:
@@ -826,6 +857,10 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
     np.add.at(node_mass, cells.ravel(), np.repeat(m.rho * area * t / 3.0, 3))
     failure = _failure(m, l0, k, plasticity, fracture, strict, dim=2,
                        size=np.sqrt(area)[:, None], t=t, largest=np.sqrt(area.max()))
+    if failure.get("regularization") == "cell" and m.onset_rule == "corrected":
+        from .concentration import onset_correction
+        failure["onset"] = onset_correction(points[:, :2], cells, k, l0,
+                                            lam if angles else np.zeros_like(l0))
     return Calibration(l0=l0, k=k, theta0=theta0, lam=lam, area=area, node_mass=node_mass,
                        **failure)
 

@@ -48,17 +48,17 @@ class Slot:
     """Fields at a capacity and the passes compiled for them (see the module docstring)."""
 
     def __init__(self, key, cell, capacity_nodes, capacity_cells, effects, cell_softening,
-                 real, assembly, cell_flow=False):
+                 real, assembly, cell_flow=False, onset_correction=False):
         from .integrator import Verlet
         from .physics.forces import ForcePass
 
         self.key, self.cell = key, cell
         self.capacity_nodes, self.capacity_cells = capacity_nodes, capacity_cells
         capacity = counts(cell, capacity_nodes, capacity_cells)
-        self.model = Model(cell, capacity, real, effects)
+        self.model = Model(cell, capacity, real, effects, onset_correction)
         self.state = State(cell, capacity, real, cell_softening, cell_flow)
         self.forces = ForcePass(cell, self.model, self.state, effects, cell_softening, real,
-                                assembly, cell_flow)
+                                assembly, cell_flow, onset_correction)
         self.integrator = Verlet(cell, self.model, self.state, self.forces, effects.damping,
                                  real)
         self.extras: dict = {}
@@ -103,14 +103,18 @@ def _capacity(need: int) -> int:
 
 
 def acquire(cell, n: int, m: int, effects, cell_softening: bool, precision: str, real,
-            assembly: str, cell_flow: bool = False) -> Lease:
+            assembly: str, cell_flow: bool = False, onset_correction: bool = False) -> Lease:
     """A lease on a free slot for a mesh of n nodes and m cells (made if none fits);
-    cell_flow: the cells yield as a whole (physics/flow.py), with cell softening."""
+    cell_flow: the cells yield as a whole (physics/flow.py), with cell softening;
+    onset_correction: their criteria read the strain through Model.onset (onset
+    "corrected", triangles with cell softening)."""
     epoch = runtime.epoch()
     # a new Taichi runtime (another arch or precision) has dropped every field
     _slots[:] = [s for s in _slots if s.key[0] == epoch]
     cell_flow = bool(cell_flow) and bool(cell_softening)
-    key = (epoch, cell.name, precision, effects, bool(cell_softening), assembly, cell_flow)
+    onset_correction = bool(onset_correction) and bool(cell_softening)
+    key = (epoch, cell.name, precision, effects, bool(cell_softening), assembly, cell_flow,
+           onset_correction)
 
     def candidates():
         return [s for s in _slots if s.key == key and s.free() and s.fits(n, m)]
@@ -129,7 +133,8 @@ def acquire(cell, n: int, m: int, effects, cell_softening: bool, precision: str,
               and s.capacity_nodes <= cap_n and s.capacity_cells <= cap_m]:
         s.destroy()
         _slots.remove(s)
-    slot = Slot(key, cell, cap_n, cap_m, effects, cell_softening, real, assembly, cell_flow)
+    slot = Slot(key, cell, cap_n, cap_m, effects, cell_softening, real, assembly, cell_flow,
+                onset_correction)
     _slots.append(slot)
     _stats["made"] += 1
     return slot.take()

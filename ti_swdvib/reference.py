@@ -121,15 +121,13 @@ def bond_dissipation(eps_p, alive, eps_f, law: BondLaw):
     return plastic, frac
 
 
-def equivalent_strain(X, x, c_tr, c_1):
+def equivalent_strain(X, x, c_tr, c_1, onset=None):
     """Equivalent strain of the softening onset (physics/softening.py) [-] and the
     principal direction (m,dim) of cells with reference nodes X and current nodes x
-    (m,NV,dim): c_tr tr(E) + c_1 E1 of the Green strain E."""
+    (m,NV,dim): c_tr tr(E) + c_1 E1 of the Green strain E (read through ``onset``, the
+    Calibration's (m, 3, 3) correction of triangles, where given)."""
     dim = X.shape[-1]
-    Dm = np.stack([X[:, q] - X[:, 0] for q in range(1, dim + 1)], -1)  # reference edges
-    Du = np.stack([x[:, q] - X[:, q] - (x[:, 0] - X[:, 0]) for q in range(1, dim + 1)], -1)
-    H = Du @ np.linalg.inv(Dm)
-    E = 0.5 * (H + np.swapaxes(H, 1, 2) + np.swapaxes(H, 1, 2) @ H)
+    E = corrected_strain(green_strain(X, x), onset)
     w, v = np.linalg.eigh(E)
     tr = w[:, 0] + w[:, 1] if dim == 2 else w[:, 0] + w[:, 1] + w[:, 2]
     return c_tr * tr + c_1 * w[:, -1], v[:, :, -1]
@@ -142,6 +140,17 @@ def green_strain(X, x):
     Du = np.stack([x[:, q] - X[:, q] - (x[:, 0] - X[:, 0]) for q in range(1, dim + 1)], -1)
     H = Du @ np.linalg.inv(Dm)
     return 0.5 * (H + np.swapaxes(H, 1, 2) + np.swapaxes(H, 1, 2) @ H)
+
+
+def corrected_strain(E, onset):
+    """Strain tensors E (m,2,2) of triangles as their criteria read them: A^-1 applied to
+    (E00, E11, E01) with ``onset`` (m,3,3) the Calibration's A^-1 (forces._corrected);
+    E itself where onset is None (and for tetrahedra)."""
+    if onset is None or E.shape[-1] != 2:
+        return E
+    v = np.einsum("mij,mj->mi", np.asarray(onset, float),
+                  np.stack([E[:, 0, 0], E[:, 1, 1], E[:, 0, 1]], 1))
+    return np.stack([np.stack([v[:, 0], v[:, 2]], 1), np.stack([v[:, 2], v[:, 1]], 1)], 1)
 
 
 def plastic_tensor(X, eps_p):
@@ -187,13 +196,13 @@ def plastic_angles(X, P):
 
 
 def cell_flow(X, x, l0, k, eps_p, gamma, alive, theta0, lam, eps_y, h_p, c_tr, c_1,
-              angles=True):
+              angles=True, onset=None):
     """One step of cell plastic flow (physics/flow.py) of triangles or tetrahedra: (eps_p
     (m,NB) the bonds' plastic strains after it, gamma (m,), dgamma (m,), the work it
-    dissipated (m,) [J]). Rankine on the elastic Green strain with linear hardening, flow
-    dgamma n n."""
+    dissipated (m,) [J]). Rankine on the elastic Green strain (the strain read through
+    ``onset``, as equivalent_strain) with linear hardening, flow dgamma n n."""
     P = plastic_tensor(X, eps_p)
-    w, v = np.linalg.eigh(green_strain(X, x) - P)
+    w, v = np.linalg.eigh(corrected_strain(green_strain(X, x), onset) - P)
     kap = c_tr * w.sum(-1) + c_1 * w[:, -1]
     n = v[:, :, -1]
     dg = np.maximum(kap - (eps_y + h_p * gamma), 0.0) / (c_tr + c_1 + h_p)
@@ -374,7 +383,7 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
     kap = kap_old.copy()
     grew = np.zeros(m, bool)
     if update:
-        k_now, n = equivalent_strain(X, x, soft["c_tr"], soft["c_1"])
+        k_now, n = equivalent_strain(X, x, soft["c_tr"], soft["c_1"], soft.get("onset"))
         grew = live & (k_now > k0) & (k_now > kap_old)
         onset = grew & ~was_soft
         with np.errstate(divide="ignore"):
@@ -394,7 +403,7 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
         if update:
             ep_n, g_n, dg, wp = cell_flow(X, x, l0, k, eps_p, gam, alive, theta0, lam,
                                           law.eps_y, soft["h_p"], soft["c_tr"], soft["c_1"],
-                                          angles)
+                                          angles, soft.get("onset"))
             go = live & ~frozen & (dg > 0.0)
             eps_p = np.where(go[:, None], ep_n, eps_p)
             gam, wpl = np.where(go, g_n, gam), wpl + np.where(go, wp, 0.0)

@@ -214,7 +214,7 @@ def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float 
                     thickness: float = 1.0, regularization: str = "cell") -> dict:
     """PARAMS rows of the material (E, nu, rho, thickness, plane, eps_y, alpha, f_t,
     regularization, eps_theta, gamma_N) with a scene's defaults (docs/physics.md)."""
-    from .material import GAMMA_N_TRIANGLE, REGULARIZATIONS
+    from .material import GAMMA_N_TRIANGLE, ONSETS, REGULARIZATIONS
     return {
         "E": (E, "Pa", "Young's modulus", Real(0.0, None, open_lo=True)),
         "nu": (nu, "-", "Poisson ratio (at most 1/3 in plane stress, 1/4 in plane strain)",
@@ -240,6 +240,12 @@ def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float 
                          "cells yield alike under a uniform load); bond: each bond on its own "
                          "(the paper's law); None: cell with regularization cell, bond with "
                          "paper", Choice("cell", "bond", none=True)),
+        "onset": (None, "-", "corrected: a triangle's yield and softening criteria read its "
+                  "strain through the inverse of the strain concentration the lattice itself "
+                  "puts on it (measured at set-up under uniform stress), so cells the "
+                  "isotropic fit leaves anisotropic do not fail early and the bulk strength is "
+                  "f_t at any h; local: its own strain; None: corrected with regularization "
+                  "cell (tetrahedra: local)", Choice(*ONSETS, none=True)),
         "eps_theta": (None, "-", "corner-angle strain at which a corner loses its stiffness, "
                       "as a fraction of its reference angle (None: never on its own)",
                       Real(0.0, None, open_lo=True, none=True)),
@@ -250,7 +256,7 @@ def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float 
 
 #: the Material fields a scene's PARAMS may set
 _MATERIAL_KEYS = ("E", "nu", "rho", "thickness", "plane", "eps_y", "eps_b", "alpha", "G_F",
-                  "f_t", "regularization", "calibration", "plastic_flow", "eps_theta",
+                  "f_t", "regularization", "calibration", "plastic_flow", "onset", "eps_theta",
                   "gamma_N")
 
 

@@ -93,8 +93,12 @@ class Simulation:
         n, m = len(self.points), len(self.cells)
         # the calibration sets cell_flow only with plasticity (triangles and tetrahedra)
         self.cell_flow = self.cell_softening and self.cal.cell_flow
+        # onset "corrected": the cells' criteria read the strain through the lattice's own
+        # concentration (Calibration.onset); compiled in only then
+        self.onset_correction = self.cell_softening and self.cal.onset is not None
         self._lease = pool.acquire(self.cell, n, m, self.effects, self.cell_softening,
-                                   precision, self.real, assembly, self.cell_flow)
+                                   precision, self.real, assembly, self.cell_flow,
+                                   self.onset_correction)
         slot = self._lease.slot
         sizes = counts(self.cell, n, m)
         slot.model.load(self.points, self.cells, self.cal, incidence, self.real, sizes)

@@ -92,7 +92,7 @@ class Model(FieldSet):
     ``n_nodes[0]`` and ``n_cells[0]`` hold the size of the mesh loaded.
     """
 
-    def __init__(self, cell, capacity: dict, real, effects):
+    def __init__(self, cell, capacity: dict, real, effects, onset_correction: bool = False):
         super().__init__(capacity)
         d, NV, NB, NC = cell.dim, cell.NV, cell.NB, cell.NC
         self.NL = cell.NL
@@ -106,6 +106,9 @@ class Model(FieldSet):
         self.add("k", real, "cell", NB)                 # bond stiffness [N/m]
         if effects.fracture:
             self.add("eps_f", real, "cell", NB)         # bond failure strain [-]
+        if onset_correction:
+            # A^-1 of the lattice's strain concentration (Calibration.onset), row-major
+            self.add("onset", real, "cell", 9)
         if effects.angles:
             self.add("theta0", real, "cell", NC)        # corner reference angle [rad]
             # corner stiffness [J/rad^2]: per corner (NL = NC) or per cell (NL = 1)
@@ -133,6 +136,8 @@ class Model(FieldSet):
         v.k.from_numpy(cal.k.astype(npr))
         if "eps_f" in self.fields:
             v.eps_f.from_numpy(finite(cal.eps_f).astype(npr))
+        if "onset" in self.fields:
+            v.onset.from_numpy(np.ascontiguousarray(cal.onset, dtype=npr).reshape(len(cells), 9))
         if "theta0" in self.fields:
             v.theta0.from_numpy(cal.theta0.astype(npr))
             lam = np.asarray(cal.lam)

@@ -31,7 +31,7 @@ class ForcePass:
     State at a capacity) and the material constants (``set_law``) are data."""
 
     def __init__(self, cell, model, state, effects, cell_softening, real, assembly="gather",
-                 cell_flow=False):
+                 cell_flow=False, onset_correction=False):
         if assembly not in ("gather", "atomic"):
             raise ValueError("assembly must be 'gather' or 'atomic'")
         self.model, self.state = model, state
@@ -48,6 +48,9 @@ class ForcePass:
         # cell plastic flow (physics/flow.py): the cell yields as a whole, its bonds and
         # corners act about the plastic strain tensor; with cell softening only
         self.cell_flow = self.cell_softening and self.plasticity and bool(cell_flow)
+        # onset "corrected" (triangles): the criteria read the strain through Model.onset;
+        # compiled out otherwise (onset "local", tetrahedra)
+        self.onset_correction = self.cell_softening and bool(onset_correction)
         self.atomic = assembly == "atomic"
         self.params = FieldSet({"law": len(LAW)})
         self.law = self.params.add("law", real, "law")
@@ -183,6 +186,20 @@ class ForcePass:
             return ti.Vector([E00, E11, E01])
         else:
             return green_strain_3d(Gi, ur)
+
+    @ti.func
+    def _corrected(self, c, E):
+        """The strain E of cell c as its criteria read it: with the onset correction
+        (triangles), A^-1 E with A the lattice's strain concentration in the cell
+        (Model.onset), so what the lattice's own anisotropy adds does not make it yield or
+        soften early; else E."""
+        out = E
+        if ti.static(self.onset_correction and self.dim == 2):
+            M = self.onset[c]
+            out = ti.Vector([M[0] * E[0] + M[1] * E[1] + M[2] * E[2],
+                             M[3] * E[0] + M[4] * E[1] + M[5] * E[2],
+                             M[6] * E[0] + M[7] * E[1] + M[8] * E[2]])
+        return out
 
     @ti.func
     def _rankine(self, E):
@@ -323,7 +340,7 @@ class ForcePass:
                 kap_old = self.kappa[c]
                 kap = kap_old
             if ti.static(update):
-                E = self._green(Xr, ur, Gi)
+                E = self._corrected(c, self._green(Xr, ur, Gi))
                 # what is decided on k_now: growth past kappa0 and kappa, and (cell flow,
                 # a cell that has not yielded) yield past eps_y
                 floor = ti.max(self._c("kappa0"), kap_old)

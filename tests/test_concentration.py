@@ -1,0 +1,158 @@
+"""The lattice's own strain concentration (ti_swdvib.concentration, onset "corrected")."""
+import warnings
+
+import numpy as np
+import pytest
+
+from ti_swdvib import Material
+from ti_swdvib import concentration as cc
+from ti_swdvib import reference as ref
+from ti_swdvib.geometry import rectangle
+from ti_swdvib.material import calibrate
+from ti_swdvib.peer import regular_lattice
+
+MAT = Material(E=30e9, nu=0.2, rho=2700, eps_y=1e-3, eps_b=3e-3, alpha=0.2, G_F=100.0)
+
+
+def _cal(mesh, material=MAT):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # crack-band limit warnings of coarse meshes
+        return calibrate(material, np.asarray(mesh.points, float), np.asarray(mesh.cells))
+
+
+def _dense(mesh, cal):
+    """A of every cell from a dense solve of the same linear lattice (rigid motions held
+    at three dofs, which a self-equilibrated load leaves without reaction)."""
+    P, C = np.asarray(mesh.points, float), np.asarray(mesh.cells)
+    x = P[C]
+    B = cc._strain_operator(cc._gradients(x))
+    Ke = B.transpose(0, 2, 1) @ cc.cell_stiffness(x, cal.k, cal.l0, cal.lam) @ B
+    n = 2 * len(P)
+    K = np.zeros((n, n))
+    dof = np.stack([2 * C, 2 * C + 1], 2).reshape(len(C), 6)
+    for c in range(len(C)):
+        K[np.ix_(dof[c], dof[c])] += Ke[c]
+    a, b = int(np.argmin(P[:, 0] + P[:, 1])), int(np.argmax(P[:, 0] - P[:, 1]))
+    free = np.setdiff1d(np.arange(n), [2 * a, 2 * a + 1, 2 * b + 1])
+    area = 0.5 * np.abs(np.linalg.det(np.stack([x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]], 2)))
+    E = []
+    for s in (((1, 0), (0, 0)), ((0, 0), (0, 1)), ((0, 1), (1, 0))):
+        f = cc._boundary_loads(P, C, np.array(s, float)).ravel()
+        assert abs(f.sum()) < 1e-12  # self-equilibrated
+        u = np.zeros(n)
+        u[free] = np.linalg.solve(K[np.ix_(free, free)], f[free])
+        E.append(np.einsum("mij,mj->mi", B, u[dof]))
+    Ec = np.stack(E, 2)
+    Em = np.einsum("m,miq->iq", area, Ec) / area.sum()
+    return Ec @ np.linalg.inv(Em)
+
+
+def test_the_linear_cell_is_the_lattice_cell():
+    """E . D E / 2 of cell_stiffness is the lattice's own stored energy (bonds and corners,
+    reference.cell_energy) under a small uniform strain, to its nonlinearity."""
+    mesh = rectangle(0.02, 0.02, 5e-3)
+    cal = _cal(mesh)
+    P, C = np.asarray(mesh.points, float), np.asarray(mesh.cells)
+    D = cc.cell_stiffness(P[C], cal.k, cal.l0, cal.lam)
+    for E in ((1e-7, -2e-8, 0.0), (0.0, 0.0, 3e-8), (2e-8, 5e-8, -4e-8)):
+        H = np.array([[E[0], E[2]], [E[2], E[1]]])
+        x = (P + P @ H.T)[C]
+        W = ref.cell_energy(x, cal.l0, cal.k, np.zeros_like(cal.l0),
+                            np.full(len(C), ref.ALL_ALIVE), cal.theta0, cal.lam)
+        Wl = 0.5 * np.einsum("i,mij,j->m", np.array(E), D, np.array(E))
+        np.testing.assert_allclose(Wl, W, rtol=1e-5)
+
+
+def test_a_lattice_of_isotropic_cells_concentrates_nothing():
+    """Equilateral cells are exactly isotropic: under a uniform stress on its boundary the
+    lattice strains uniformly, A = I in every cell, the boundary's included."""
+    mesh = regular_lattice(600)
+    cal = _cal(mesh)
+    A = cc.concentration(mesh.points, mesh.cells, cal.k, cal.l0, cal.lam)
+    assert np.abs(A - np.eye(3)).max() < 1e-6
+    np.testing.assert_allclose(cal.onset, np.linalg.inv(A), atol=1e-12)
+
+
+def test_concentration_of_a_gmsh_mesh_matches_a_dense_solve():
+    """On the 4 mm rectangle (a quarter of its cells misfit): the conjugate gradients'
+    A (to a relative residual of 1e-5) against a dense solve of the same lattice, and the equivalent
+    strain it predicts under uniaxial stress (up to 6 % above the mean, against 1.6 % in
+    cells 2 h from the edges; measured)."""
+    mesh = rectangle(0.05, 0.1, 4e-3)
+    cal = _cal(mesh)
+    A = cc.concentration(mesh.points, mesh.cells, cal.k, cal.l0, cal.lam)
+    A_dense = _dense(mesh, cal)
+    assert np.abs(A - A_dense).max() < 1e-3
+    assert np.abs(A_dense - np.eye(3)).max() > 0.05  # the misfit cells do concentrate
+    K2, mu = MAT.K2, MAT.mu
+    c_tr, c_1 = cal.c_tr, cal.c_1
+
+    def kappa(e):
+        r = np.hypot(0.5 * (e[..., 0] - e[..., 1]), e[..., 2])
+        return c_tr * (e[..., 0] + e[..., 1]) + c_1 * (0.5 * (e[..., 0] + e[..., 1]) + r)
+
+    Ey = np.linalg.solve([[K2 + mu, K2 - mu], [K2 - mu, K2 + mu]], [0.0, 1.0])
+    Ey = np.array([Ey[0], Ey[1], 0.0])
+    r = kappa(A_dense @ Ey) / kappa(Ey)
+    cen = np.asarray(mesh.points)[mesh.cells].mean(1)
+    inner = np.all((cen > 8e-3) & (cen < np.array([0.05, 0.1]) - 8e-3), axis=1)
+    assert r.max() == pytest.approx(1.0595, abs=2e-3)
+    assert r[inner].max() == pytest.approx(1.0154, abs=2e-3)
+    # the correction takes it out: the corrected strain of each cell is the mean's
+    np.testing.assert_allclose(np.einsum("mij,mj->mi", cal.onset, A_dense @ Ey),
+                               np.broadcast_to(Ey, (len(r), 3)), atol=2e-3 * np.abs(Ey).max())
+
+
+def test_correction_is_kept_per_mesh_and_handed_out_as_a_copy():
+    mesh = rectangle(0.03, 0.03, 5e-3)
+    cal = _cal(mesh)
+    cal_e = _cal(mesh, MAT.replace(E=1.0))  # another E: the same relative stiffnesses
+    np.testing.assert_array_equal(cal.onset, cal_e.onset)
+    cal.onset[:] = 0.0
+    again = _cal(mesh)
+    assert np.abs(again.onset - np.eye(3)).max() < 0.5
+    assert _cal(mesh, MAT.replace(onset="local")).onset is None
+    assert _cal(mesh, MAT.replace(regularization="paper")).onset is None
+
+
+def test_a_lattice_without_stiffness_reads_its_own_strain():
+    """No stiffness at all (nothing to measure a concentration with): the identity, finite,
+    no warning or error."""
+    mesh = rectangle(0.02, 0.02, 5e-3)
+    cal = _cal(mesh)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        M = cc.onset_correction(mesh.points, mesh.cells, np.zeros_like(cal.k), cal.l0,
+                                np.zeros_like(cal.lam))
+    np.testing.assert_array_equal(M, np.broadcast_to(np.eye(3), M.shape))
+
+
+def test_onset_input_is_checked():
+    from ti_swdvib import InputError
+    from ti_swdvib.geometry import box
+
+    with pytest.raises(InputError, match="^onset: must be one of corrected, local"):
+        MAT.replace(onset="nonlocal")
+    with pytest.raises(InputError, match="^onset: corrected needs regularization 'cell'"):
+        MAT.replace(onset="corrected", regularization="paper")
+    tets = box(0.01, 0.01, 0.01, 5e-3)
+    with pytest.raises(InputError, match="^onset: corrected is for triangles"):
+        calibrate(MAT.replace(onset="corrected"), tets.points, tets.cells)
+    assert calibrate(MAT, tets.points, tets.cells).onset is None  # None: local for tetrahedra
+
+
+def test_the_correction_is_compiled_in_only_where_a_run_asks_for_it():
+    """onset "local" allocates no A^-1 and compiles no product with it (a slot of its own
+    in the pool); "corrected" loads the calibration's A^-1 bit for bit."""
+    from ti_swdvib import Simulation
+
+    mesh = rectangle(0.02, 0.02, 5e-3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        on = Simulation(mesh, MAT, effects=("angles", "plasticity", "fracture"))
+        off = Simulation(mesh, MAT.replace(onset="local"),
+                         effects=("angles", "plasticity", "fracture"))
+    assert on.onset_correction and not off.onset_correction
+    assert "onset" in on._lease.slot.model.fields and "onset" not in off._lease.slot.model.fields
+    assert on._lease.slot is not off._lease.slot
+    np.testing.assert_array_equal(on.model.onset.to_numpy().reshape(-1, 3, 3), on.cal.onset)
