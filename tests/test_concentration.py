@@ -156,3 +156,32 @@ def test_the_correction_is_compiled_in_only_where_a_run_asks_for_it():
     assert "onset" in on._lease.slot.model.fields and "onset" not in off._lease.slot.model.fields
     assert on._lease.slot is not off._lease.slot
     np.testing.assert_array_equal(on.model.onset.to_numpy().reshape(-1, 3, 3), on.cal.onset)
+
+
+def test_tetrahedra_the_same_solve_measures_what_is_not_used():
+    """The solve is written for tetrahedra too (6 x 6 on E00, E11, E22, E01, E02, E12): the
+    linear cell is the lattice's, the volume mean of A is I, and the overstrain under
+    uniaxial stress is far larger than a triangle's (docs/physics_3d.md: why tetrahedra
+    read their own strain)."""
+    from ti_swdvib.cells import for_dim
+    from ti_swdvib.geometry import box
+
+    mesh = box(0.02, 0.04, 0.02, 6e-3)
+    mat = MAT.replace(onset="local")
+    cal = _cal(mesh, mat)
+    P, C = np.asarray(mesh.points, float), np.asarray(mesh.cells)
+    D = cc.cell_stiffness(P[C], cal.k, cal.l0, cal.lam)
+    E = np.array([1e-7, -2e-8, 3e-8, 2e-8, -1e-8, 4e-8])
+    H = np.array([[E[0], E[3], E[4]], [E[3], E[1], E[5]], [E[4], E[5], E[2]]])
+    tet = for_dim(3)
+    alive = np.full(len(C), (1 << (tet.NB + tet.NC)) - 1)
+    W = ref.cell_energy((P + P @ H.T)[C], cal.l0, cal.k, np.zeros_like(cal.l0), alive,
+                        cal.theta0, cal.lam)
+    np.testing.assert_allclose(0.5 * np.einsum("i,mij,j->m", E, D, E), W, rtol=1e-5)
+    A = cc.concentration(P, C, cal.k, cal.l0, cal.lam)
+    x = P[C]
+    vol = np.abs(np.linalg.det(np.stack([x[:, q] - x[:, 0] for q in (1, 2, 3)], 2))) / 6
+    np.testing.assert_allclose(np.einsum("m,mij->ij", vol, A) / vol.sum(), np.eye(6),
+                               atol=1e-9)
+    Ey = np.linalg.solve(D.sum(0) / vol.sum(), [0, 1.0, 0, 0, 0, 0])
+    assert np.abs(A @ Ey)[:, 1].max() / Ey[1] > 1.5  # some tetrahedra strain 1.5x the mean
