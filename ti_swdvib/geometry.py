@@ -24,12 +24,12 @@ import copy
 import functools
 import math
 import threading
-from collections import OrderedDict
 from contextlib import contextmanager
 
 import numpy as np
 
 from .errors import InputError, MeshError
+from .lru import LRU
 from .mesh import Mesh
 
 __all__ = ["rectangle", "box", "slit_specimen", "plate_with_central_crack", "notched_beam",
@@ -54,7 +54,7 @@ _MIN_LENGTH = 1e-6
 #: may hold in all (a 2D mesh costs ~40 B a cell)
 MESH_CACHE_SIZE = 16
 MESH_CACHE_CELLS = 2_000_000
-_meshes: OrderedDict = OrderedDict()
+_meshes = LRU(MESH_CACHE_SIZE, MESH_CACHE_CELLS, weigh=lambda mesh: len(mesh.cells))
 
 
 def clear_mesh_cache() -> None:
@@ -93,14 +93,10 @@ def cached_mesh(builder):
         with _GMSH_LOCK:
             hit = _meshes.get(key)
             if hit is not None:
-                _meshes.move_to_end(key)
                 return copy.deepcopy(hit)
         mesh = builder(*args, **kwargs)
         with _GMSH_LOCK:
-            _meshes[key] = copy.deepcopy(mesh)
-            while len(_meshes) > 1 and (len(_meshes) > MESH_CACHE_SIZE or sum(
-                    len(m.cells) for m in _meshes.values()) > MESH_CACHE_CELLS):
-                _meshes.popitem(last=False)
+            _meshes.put(key, copy.deepcopy(mesh))
         return mesh
 
     return build

@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-from collections import OrderedDict
 
 import numpy as np
+
+from .lru import LRU
 
 _S2 = np.sqrt(2.0)
 #: the 6 independent entries (a, b) of a symmetric 3 x 3 Mandel matrix and their weights in
@@ -111,7 +112,7 @@ def _projection(w, V):
 FIT_CACHE_SIZE = 8
 #: and at most this many cells in all (48 B each)
 FIT_CACHE_CELLS = 2_000_000
-_fits: "OrderedDict[tuple, tuple]" = OrderedDict()
+_fits = LRU(FIT_CACHE_SIZE, FIT_CACHE_CELLS, weigh=lambda fit: len(fit[0]))
 
 
 def calibrated(x, area, K2: float, mu: float):
@@ -136,12 +137,7 @@ def calibrated(x, area, K2: float, mu: float):
     hit = _fits.get(key)
     if hit is None:
         hit = _calibrated_unit(x, area, ratio)
-        _fits[key] = hit
-        while len(_fits) > 1 and (len(_fits) > FIT_CACHE_SIZE
-                                  or sum(len(v[0]) for v in _fits.values()) > FIT_CACHE_CELLS):
-            _fits.popitem(last=False)
-    else:
-        _fits.move_to_end(key)
+        _fits.put(key, hit)
     w, err, (Ks, mus) = hit
     return w * K2, err.copy(), (Ks * K2, mus * K2)
 
