@@ -30,7 +30,8 @@ PEER_REPEAT = 3
 
 
 def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5,
-                        bond_softening: bool = False, corner_limit: bool = False) -> int:
+                        bond_softening: bool = False, corner_limit: bool = False,
+                        onset_correction: bool = False) -> int:
     """Bytes moved per cell-step by the three passes (the bandwidth bound's numerator).
 
     Cell pass: node ids 12, X and u of 3 nodes 12 r, l0 and k 6 r, cell slot forces 6 r
@@ -38,8 +39,8 @@ def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5,
     own (``bond_softening``: regularization "paper"), eps_p 3 r read + written
     (plasticity or fracture), lambda 3 r (angles: one stiffness per corner, the isotropic
     fit) and theta0 3 r (fracture, where corners fail on their own past eps_theta:
-    ``corner_limit``), and where cells soften as a whole (fracture, not ``bond_softening``)
-    the onset correction A^-1 9 r (Model.onset). Gather (per cell, 3 corner slots): entries
+    ``corner_limit``), and the onset correction A^-1 9 r (``onset_correction``: triangles
+    that soften as a whole with onset "corrected", Model.onset). Gather (per cell, 3 corner slots): entries
     12 + slot forces 6 r, plus per node offsets 4 and force 2 r written. Kick-drift (per
     node): u, v, f read, u, v written (10 r), mass 1 r, boundary kind 8.
     The ~0.5 nodes per cell of a large triangle mesh convert node traffic to per cell.
@@ -48,7 +49,7 @@ def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5,
     names = set(effects)
     cell = 12 + 12 * r + 6 * r + 6 * r + 4
     if "fracture" in names:
-        cell += 4 + (3 * r if bond_softening else 9 * r)
+        cell += 4 + (3 * r if bond_softening else 0) + (9 * r if onset_correction else 0)
     if names & {"plasticity", "fracture"}:
         cell += 6 * r
     if "angles" in names:
@@ -317,7 +318,8 @@ def _our_row(mesh, mat, name, prec, arch, min_time, bandwidth, mesh_name="rectan
     compile_s, rate = time_steps(sim, min_time, repeat=repeat)
     nbytes = bytes_per_cell_step(eff, 4 if prec == "f32" else 8,
                                  bond_softening=sim.effects.fracture and not sim.cell_softening,
-                                 corner_limit=math.isfinite(mat.eps_theta or math.inf))
+                                 corner_limit=math.isfinite(mat.eps_theta or math.inf),
+                                 onset_correction=sim.onset_correction)
     return dict(engine="ti_swdvib", mesh=mesh_name, arch=arch, precision=prec,
                 cells=sim.n_cells, effects=name, compile_s=round(compile_s, 3),
                 cell_steps_per_s=rate, numpy_cell_steps_per_s=float("nan"),

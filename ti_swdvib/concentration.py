@@ -13,16 +13,20 @@ the cell's strain through A^-1: the artefact is taken out, and what a notch, a c
 support concentrates (which is not in these loads) is kept.
 
 The linear lattice is the constant-strain element of each cell with the stiffness of its
-bonds (k l0^2 along P_e) and corners (lambda along G_c): isotropic.strain_directions.
+bonds (k l0^2 along P_e) and corners (lambda along G_c), as in the isotropic fit
+(``isotropic``; here for tetrahedra too).
 Solved by conjugate gradients (Jacobi) from the uniform strain, which the lattice's
 heterogeneity disturbs only near the misfit cells.
 """
 from __future__ import annotations
 
 import hashlib
-from collections import OrderedDict
 
 import numpy as np
+
+from .isotropic import _rotation_gradient
+from .lru import LRU
+from .mesh import Mesh
 
 
 #: relative residual at which the conjugate gradients stop: A to ~2e-4 (against a solve to
@@ -35,7 +39,7 @@ TOLERANCE = 1e-5
 MAX_ITERATIONS = 5000
 #: corrections kept per process (``onset_correction``)
 CACHE_SIZE = 8
-_cache: OrderedDict = OrderedDict()
+_cache = LRU(CACHE_SIZE)
 
 
 def _pairs(dim):
@@ -88,11 +92,7 @@ def _directions(x):
     for I, J, K in cell.corner_nodes:
         a, b = x[:, J] - x[:, I], x[:, K] - x[:, I]
         if dim == 2:  # the signed angle: the rotation of b less that of a
-            def rot(d):
-                p = np.stack([-d[:, 1], d[:, 0]], 1)
-                G = 0.5 * (p[:, :, None] * d[:, None, :] + d[:, :, None] * p[:, None, :])
-                return G / (d * d).sum(1)[:, None, None]
-            T = rot(b) - rot(a)
+            T = _rotation_gradient(b) - _rotation_gradient(a)
         else:  # the unsigned angle (physics/flow.corner_change_3d)
             ab = 0.5 * (a[:, :, None] * b[:, None, :] + b[:, :, None] * a[:, None, :])
             aa = a[:, :, None] * a[:, None, :] / (a * a).sum(1)[:, None, None]
@@ -181,11 +181,7 @@ def onset_correction(points, cells, k, l0, lam):
             ok[ok] &= np.linalg.cond(A[ok]) < 1e3
             A[~ok] = np.eye(S)
             hit = np.linalg.inv(A)
-        _cache[key] = hit
-        while len(_cache) > CACHE_SIZE:
-            _cache.popitem(last=False)
-    else:
-        _cache.move_to_end(key)
+        _cache.put(key, hit)
     return hit.copy()
 
 
@@ -204,11 +200,7 @@ def concentration(points, cells, k, l0, lam):
     D = cell_stiffness(x, k, l0, lam)
     Ke = B.transpose(0, 2, 1) @ D @ B
     dof = (dim * cells[:, :, None] + np.arange(dim)).reshape(m, -1)
-    J = np.stack([x[:, q] - x[:, 0] for q in range(1, dim + 1)], 2)
-    volume = np.abs(np.linalg.det(J)) / (2.0 if dim == 2 else 6.0)
-    # no node is held: the loads are self-equilibrated (a uniform stress on a closed
-    # boundary), so the conjugate gradients stay off the rigid motions
-    free = np.ones(dim * n, bool)
+    volume = np.abs(Mesh._signed_measure(points, cells)) / (2.0 if dim == 2 else 6.0)
     # the start: the uniform strain of the lattice's mean stiffness (Voigt), whose
     # residual is only where a cell is stiffer or softer than the mean, so the solve has
     # local work to do and no load to carry across the body
@@ -226,15 +218,17 @@ def concentration(points, cells, k, l0, lam):
         for r, (c, d) in enumerate(pairs):
             H[c, d] = H[d, c] = e0[r]
         u0[:, q] = ((points - points.mean(0)) @ H.T).ravel()
-    u = _solve(Ke, dof, f, free, u0)
+    u = _solve(Ke, dof, f, u0)
     Ec = B @ u[dof]                                  # (m, S components, S loads)
     Em = np.einsum("m,miq->iq", volume, Ec) / volume.sum()
     return Ec @ np.linalg.inv(Em)
 
 
-def _solve(Ke, dof, f, free, u0):
-    """u (N, q) with K u = f (N, q) on the free dofs and u = u0 on the others, by
-    Jacobi-preconditioned conjugate gradients from u0, the q load cases side by side."""
+def _solve(Ke, dof, f, u0):
+    """u (N, q) with K u = f (N, q), by Jacobi-preconditioned conjugate gradients from u0,
+    the q load cases side by side. No node is held: the loads are self-equilibrated (a
+    uniform stress on a closed boundary), so the iterates stay off the rigid motions; a
+    node no stiff cell touches stays at u0."""
     n, q = f.shape
     flat = np.repeat(dof.ravel(), q) * q + np.tile(np.arange(q), dof.size)
 
@@ -245,7 +239,7 @@ def _solve(Ke, dof, f, free, u0):
         return np.einsum("ij,ij->j", a, b)
 
     diag = np.bincount(dof.ravel(), np.einsum("mii->mi", Ke).ravel(), minlength=n)
-    free = free & (diag > 0)  # a node no stiff cell touches stays where it starts
+    free = diag > 0
     mask = free.astype(float)[:, None]
     with np.errstate(divide="ignore"):
         Mi = np.where(free, 1.0 / diag, 0.0)[:, None]
