@@ -26,7 +26,6 @@ import numpy as np
 
 from .isotropic import _rotation_gradient
 from .lru import LRU
-from .mesh import Mesh
 
 
 #: relative residual at which the conjugate gradients stop: A to ~2e-4 (against a solve to
@@ -200,7 +199,8 @@ def concentration(points, cells, k, l0, lam):
     D = cell_stiffness(x, k, l0, lam)
     Ke = B.transpose(0, 2, 1) @ D @ B
     dof = (dim * cells[:, :, None] + np.arange(dim)).reshape(m, -1)
-    volume = np.abs(Mesh._signed_measure(points, cells)) / (2.0 if dim == 2 else 6.0)
+    J = np.stack([x[:, q] - x[:, 0] for q in range(1, dim + 1)], 2)
+    volume = np.abs(np.linalg.det(J)) / (2.0 if dim == 2 else 6.0)
     # the start: the uniform strain of the lattice's mean stiffness (Voigt), whose
     # residual is only where a cell is stiffer or softer than the mean, so the solve has
     # local work to do and no load to carry across the body
