@@ -174,3 +174,59 @@ def test_fit_is_made_once_per_geometry_and_scaled_with_the_moduli():
     other = MAT.replace(nu=0.1)
     calibrated(x, area, other.K2, other.mu)
     assert len(iso._fits) == 2
+
+
+def _nonnegative_by_search(M, c):
+    """The non-negative least squares of ``isotropic._nonnegative`` the plain way: every
+    active set in order, the first of the smallest feasible residuals kept."""
+    import itertools
+
+    best = np.zeros((len(M), 6))
+    best_r = np.linalg.norm(c, axis=1)
+    for r_ in range(1, 7):
+        for s in map(np.array, itertools.combinations(range(6), r_)):
+            Ms = M[:, :, s]
+            ws = np.linalg.solve(np.einsum("mrq,mrp->mqp", Ms, Ms),
+                                 np.einsum("mrq,mr->mq", Ms, c)[..., None])[..., 0]
+            r = np.linalg.norm(np.einsum("mrq,mq->mr", Ms, ws) - c, axis=1)
+            ok = (ws >= 0.0).all(1) & (r < best_r * (1.0 - 1e-12))
+            best[ok] = 0.0
+            best[np.ix_(ok, s)] = ws[ok]
+            best_r[ok] = r[ok]
+    return best
+
+
+def test_nonnegative_fit_is_the_optimum_whatever_the_first_guess():
+    """The fit's non-negative least squares tries a guessed active set first (the positive
+    entries of the unconstrained solution, or the set of the previous fit) and searches
+    only the rows where the guess fails the optimality conditions: the same bits as the
+    search over all sets, and the optimum (w >= 0, gradient >= 0 where w = 0, zero where
+    w > 0)."""
+    import ti_swdvib.isotropic as iso
+
+    from ti_swdvib.geometry import slit_specimen
+
+    mesh = slit_specimen(0.02, 0.04, 0.008, 45.0, 2e-3, h_tip=1e-3)  # unstructured
+    x = mesh.points[:, :2][mesh.cells]
+    M = iso._system(strain_directions(x))
+    C = isotropic_stiffness(1.0, 0.6)  # nu' = 0.25: most cells cannot be isotropic
+    c = np.array([C[a, b] for a, b in iso._ENTRIES]) * iso._WEIGHT
+    w_free = np.linalg.solve(M, np.broadcast_to(c, M.shape[:2])[..., None])[..., 0]
+    bad = np.nonzero((w_free < 0).any(1))[0]
+    assert len(bad) > 50
+    Mb, cb = M[bad], np.broadcast_to(c, (len(bad), 6)).copy()
+    w, sets = iso._nonnegative(Mb, cb)
+    np.testing.assert_array_equal(w, _nonnegative_by_search(Mb, cb))
+    assert (sets >= 0).all() and (w >= 0).all()
+    g = np.einsum("mrq,mr->mq", Mb, np.einsum("mrq,mq->mr", Mb, w) - cb)
+    scale = np.abs(cb).max()
+    assert (g[w == 0] >= -1e-12 * scale).all()
+    assert np.abs(g[w > 0]).max() < 1e-10 * scale
+    # a wrong guess for every row: all searched again, the same bits
+    wrong = (sets + 1) % len(iso._SUBSETS)
+    w2, sets2 = iso._nonnegative(Mb, cb, wrong)
+    np.testing.assert_array_equal(w2, w)
+    np.testing.assert_array_equal(sets2, sets)
+    # the right guess: nothing searched, the same bits
+    w3, _ = iso._nonnegative(Mb, cb, sets)
+    np.testing.assert_array_equal(w3, w)

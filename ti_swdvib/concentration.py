@@ -230,30 +230,42 @@ def _solve(Ke, dof, f, u0):
     uniform stress on a closed boundary), so the iterates stay off the rigid motions; a
     node no stiff cell touches stays at u0."""
     n, q = f.shape
+    m, d = dof.shape
     flat = np.repeat(dof.ravel(), q) * q + np.tile(np.arange(q), dof.size)
 
     def K(u):
-        return np.bincount(flat, (Ke @ u[dof]).ravel(), minlength=n * q).reshape(n, q)
+        # the gather through flat indices: a quarter of the time of u[dof] (row indexing)
+        ue = u.ravel().take(flat).reshape(m, d, q)
+        return np.bincount(flat, (Ke @ ue).ravel(), minlength=n * q).reshape(n, q)
 
     def dot(a, b):
         return np.einsum("ij,ij->j", a, b)
 
     diag = np.bincount(dof.ravel(), np.einsum("mii->mi", Ke).ravel(), minlength=n)
     free = diag > 0
-    mask = free.astype(float)[:, None]
+    # zero on the nodes no stiff cell touches; the usual case has none (x 1.0 changes no bit)
+    if free.all():
+        def on_free(v):
+            return v
+    else:
+        mask = free.astype(float)[:, None]
+
+        def on_free(v):
+            return mask * v
     with np.errstate(divide="ignore"):
         Mi = np.where(free, 1.0 / diag, 0.0)[:, None]
     u = u0.copy()
-    r = mask * (f - K(u))
+    r = on_free(f - K(u))
     z = Mi * r
     p = z.copy()
     rz = dot(r, z)
-    scale = np.sqrt(dot(mask * f, mask * f))
+    f_free = on_free(f)
+    scale = np.sqrt(dot(f_free, f_free))
     scale[scale == 0] = 1.0
     for _ in range(MAX_ITERATIONS):
         if np.all(np.sqrt(dot(r, r)) <= TOLERANCE * scale):
             break
-        Ap = mask * K(p)
+        Ap = on_free(K(p))
         pAp = dot(p, Ap)
         alpha = np.divide(rz, pAp, out=np.zeros_like(rz), where=pAp > 0)
         u += alpha * p

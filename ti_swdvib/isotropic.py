@@ -78,11 +78,14 @@ def _system(V):
 BOND_FLOOR = 0.1
 
 
-def _fit(M, K2: float, mu: float):
+def _fit(M, K2: float, mu: float, active=None):
     """Per-area stiffnesses w (m, 6) [Pa] of triangles with the system M (``_system`` of
     their strain directions V): bonds w_e = k_e l_e^2 / (A t) >= BOND_FLOOR 4 K2 / 3, corners
     w_c = lambda_c / (A t) >= 0, with sum_q w_q V_q V_q^T nearest the isotropic stiffness;
-    also the fit's relative error per cell (m,) (0 where the cell is exactly isotropic)."""
+    also the fit's relative error per cell (m,) (0 where the cell is exactly isotropic).
+
+    active: None, or (m,) int array of each cell's active set (``_nonnegative``), read as
+    the first guess and updated: the fits of one mesh for nearby targets share them."""
     C = isotropic_stiffness(K2, mu)
     c = np.array([C[a, b] for a, b in _ENTRIES]) * _WEIGHT
     w = np.linalg.solve(M, np.broadcast_to(c, M.shape[:2])[..., None])[..., 0]
@@ -91,7 +94,12 @@ def _fit(M, K2: float, mu: float):
     if len(bad):
         # w = floor + w', w' >= 0: the non-negative fit of what the floor leaves
         Mb = M[bad]
-        w[bad] = floor + _nonnegative(Mb, c[None, :] - Mb @ floor)
+        guess = None if active is None else active[bad]
+        wb, sets = _nonnegative(Mb, c[None, :] - Mb @ floor, guess)
+        w[bad] = floor + wb
+        if active is not None:
+            active[:] = UNKNOWN
+            active[bad] = sets
     err = np.linalg.norm(np.einsum("mrq,mq->mr", M, w) - c, axis=1) / np.linalg.norm(c)
     return w, err
 
@@ -149,35 +157,102 @@ def _calibrated_unit(x, area, mu: float):
     M = _system(V)  # the geometry's part, the same for every target
     a = np.asarray(area, float) / np.sum(area)
     Ks, mus = K2, mu
-    w, err = _fit(M, Ks, mus)
+    active = np.full(len(M), UNKNOWN)  # the optimal active sets, carried from fit to fit
+    w, err = _fit(M, Ks, mus, active)
     for _ in range(VOIGT_UPDATES):
         Kp, mp = _projection(w, V)
         Km, mm = float(a @ Kp), float(a @ mp)
         if abs(Km / K2 - 1.0) < 1e-7 and abs(mm / mu - 1.0) < 1e-7 or not (Km > 0 and mm > 0):
             break
         Ks, mus = Ks * K2 / Km, mus * mu / mm
-        w, err = _fit(M, Ks, mus)
+        w, err = _fit(M, Ks, mus, active)
     return w, err, (Ks, mus)
 
 
-def _nonnegative(M, c):
+#: ``_nonnegative``'s set index of a cell not yet solved, and of the solution w = 0
+UNKNOWN, ZERO = -2, -1
+#: block-pivoting moves ``_nonnegative`` tries from a guessed set before it searches all
+PIVOTS = 4
+#: the index in _SUBSETS of each set of entries as a bit mask (ZERO for the empty set)
+_SET_INDEX = np.full(64, ZERO)
+for _k, _s in enumerate(_SUBSETS):
+    _SET_INDEX[np.sum(1 << _s)] = _k
+
+
+def _nonnegative(M, c, guess=None):
     """Non-negative least squares min |M w - c|, w >= 0, of each (6, 6) M and its (6,)
     target in c (n, 6): the best feasible least-squares solution over all active sets (64
-    of them: exact and batched)."""
+    of them: exact and batched), and the index of each row's set in ``_SUBSETS`` (ZERO for
+    w = 0).
+
+    guess: None or (n,) set indices to try first (UNKNOWN: the entries where the
+    unconstrained solution is positive). A guessed set whose solution satisfies the
+    optimality conditions of the convex problem (w >= 0 on it, a non-negative gradient
+    M^T (M w - c) off it) is the optimum, which the search over all sets would find: only
+    the other rows are searched, with the same arithmetic (the same bits either way)."""
     n = len(M)
     best = np.zeros((n, 6))
-    best_r = np.linalg.norm(c, axis=1)  # w = 0 is always feasible
-    for s in _SUBSETS:
-        Ms = M[:, :, s]
-        try:  # the normal equations (batched); pinv where a subset is singular
-            ws = np.linalg.solve(np.einsum("mrq,mrp->mqp", Ms, Ms),
-                                 np.einsum("mrq,mr->mq", Ms, c)[..., None])[..., 0]
+    chosen = np.full(n, UNKNOWN)
+    guess = np.full(n, UNKNOWN) if guess is None else guess.copy()
+    open_ = np.nonzero(guess == UNKNOWN)[0]
+    if len(open_):
+        try:
+            positive = np.linalg.solve(M[open_], c[open_][..., None])[..., 0] > 0.0
+            guess[open_] = _SET_INDEX[positive @ (1 << np.arange(6))]
         except np.linalg.LinAlgError:
-            ws = np.einsum("mqr,mr->mq", np.linalg.pinv(Ms), c)
-        r = np.linalg.norm(np.einsum("mrq,mq->mr", Ms, ws) - c, axis=1)
+            pass
+    # the guesses, then a few block-pivoting moves from each failed one (keep the entries
+    # of the set still positive, add those whose gradient is negative), until a set meets
+    # the conditions; the rows still open after PIVOTS moves are searched
+    pending = np.nonzero(guess != UNKNOWN)[0]
+    for _ in range(PIVOTS + 1):
+        if len(pending) == 0:
+            break
+        nxt = np.full(len(pending), UNKNOWN)
+        for k in np.unique(guess[pending]):
+            at = np.nonzero(guess[pending] == k)[0]
+            rows = pending[at]
+            on = np.zeros(6, bool)
+            if k != ZERO:
+                on[_SUBSETS[k]] = True
+            w = np.zeros((len(rows), 6))
+            if k != ZERO:
+                w[:, on] = _set_solution(M[rows], c[rows], _SUBSETS[k])
+            g = np.einsum("mrq,mr->mq", M[rows], np.einsum("mrq,mq->mr", M[rows], w) - c[rows])
+            ok = (w >= 0.0).all(1) & (g[:, ~on] >= 0.0).all(1)
+            best[rows[ok]] = w[ok]
+            chosen[rows[ok]] = k
+            move = (on & (w > 0.0)) | (~on & (g < 0.0))
+            nxt[at] = _SET_INDEX[move @ (1 << np.arange(6))]
+            nxt[at[ok]] = UNKNOWN
+        guess[pending] = nxt
+        pending = pending[nxt != UNKNOWN]
+    rest = np.nonzero(chosen == UNKNOWN)[0]
+    if len(rest) == 0:
+        return best, chosen
+    Mr, cr = M[rest], c[rest]
+    best_r = np.linalg.norm(cr, axis=1)  # w = 0 is always feasible
+    sub = np.zeros((len(rest), 6))
+    pick = np.full(len(rest), ZERO)
+    for k, s in enumerate(_SUBSETS):
+        ws = _set_solution(Mr, cr, s)
+        r = np.linalg.norm(np.einsum("mrq,mq->mr", Mr[:, :, s], ws) - cr, axis=1)
         ok = (ws >= 0.0).all(1) & (r < best_r * (1.0 - 1e-12))
         if ok.any():
-            best[ok] = 0.0
-            best[np.ix_(ok, s)] = ws[ok]
+            sub[ok] = 0.0
+            sub[np.ix_(ok, s)] = ws[ok]
             best_r[ok] = r[ok]
-    return best
+            pick[ok] = k
+    best[rest], chosen[rest] = sub, pick
+    return best, chosen
+
+
+def _set_solution(M, c, s):
+    """(n, len(s)) least-squares solution of M[:, :, s] w = c: the normal equations
+    (batched), the pseudo-inverse where the set is singular."""
+    Ms = M[:, :, s]
+    try:
+        return np.linalg.solve(np.einsum("mrq,mrp->mqp", Ms, Ms),
+                               np.einsum("mrq,mr->mq", Ms, c)[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.einsum("mqr,mr->mq", np.linalg.pinv(Ms), c)

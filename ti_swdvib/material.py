@@ -706,6 +706,7 @@ def uniaxial_strength(material: Material, plasticity: bool = True, dim: int = 2)
     return uniaxial_peak(material, plasticity, dim)[0]
 
 
+@functools.lru_cache(maxsize=64)  # a run asks up to three times per material (~14 ms each)
 def uniaxial_peak(material: Material, plasticity: bool = True, dim: int = 2):
     """(stress [Pa], axial strain [-]) of the homogeneous uniaxial response of the bond law
     when the onset's equivalent strain (``onset_coefficients``) reaches eps_b: where
