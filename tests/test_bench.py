@@ -23,7 +23,9 @@ def test_bench_accuracy_quick_writes_its_files(tmp_path):
     assert main(["bench", "accuracy", "--quick", "--out", str(tmp_path)]) == 0
     rows = list(csv.DictReader(open(tmp_path / "accuracy.csv")))
     assert {r["case"] for r in rows} == {"rock_tension", "bulk_strength", "bending",
-                                         "bulk_strength_3d"}
+                                         "bulk_strength_3d", "bending_separation"}
+    sep = [r for r in rows if r["case"] == "bending_separation"]
+    assert len(sep) == 2 and all(float(r["deflection_end"]) > 0 for r in sep)
     assert {r["regularization"] for r in rows} == {"cell", "paper"}
     assert all(float(r["peak"]) > 0 for r in rows)
     seqs = list(csv.DictReader(open(tmp_path / "sequences.csv")))

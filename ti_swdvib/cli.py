@@ -83,7 +83,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="accuracy: the regularizations to run (default both)")
     b.add_argument("--cases", nargs="+", default=None, metavar="CASE",
                    help="accuracy: the parts to run, of rock (rock_tension's sequences), bulk, "
-                        "bend, init (initiation angles over dips), knob (default all)")
+                        "bend, init (initiation angles over dips), knob, bulk3d, separation "
+                        "(bending run on to separation) (default all)")
     b.add_argument("--keep", default=None, metavar="CSV",
                    help="accuracy: report the rows not run (other regularizations or cases) "
                         "from this earlier accuracy.csv with the new ones")

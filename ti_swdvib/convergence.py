@@ -8,7 +8,9 @@ For each regularization ("cell", the default, and "paper", Eq. 7 per bond as pri
 - the bulk strength (uniaxial_tension with the rock_tension material, no crack) over
   h = 4 ... 1 mm, against the material's strength f_t;
 - three_point_bending Case II over h_tip = 0.6, 0.45, 0.3, 0.15, 0.1 mm: peak load and the
-  dissipated energy / (G_F x ligament);
+  dissipated energy / (G_F x ligament) at the first drop of the load to 2 % of the peak;
+- the same beams (regularization "cell", h_tip 0.6 ... 0.15 mm) run on to separation: the
+  dissipated energy over G_F x ligament once the crack has crossed the ligament;
 - the crack initiation angles at dips 30-90 on a fine tip mesh (h 2 mm, h_tip 0.35 mm)
   against LEFM's maximum tangential stress kink (regularization "cell");
 - the 3D bulk strength (uniaxial_tension on a 20 x 40 x 20 mm prism of tetrahedra) over
@@ -41,6 +43,12 @@ BULK3D_LEVELS = (6e-3, 5e-3, 4e-3, 3e-3, 2.5e-3)
 BULK3D_QUICK = (8e-3, 6e-3)
 BOX_3D = (0.02, 0.04, 0.02)
 BEND_TIPS = (6e-4, 4.5e-4, 3e-4, 1.5e-4, 1e-4)
+#: h_tip [m] of the bending beams run on to separation, and how far (deflection / span): the
+#: crack jumps most of the way at the peak, the load then falls to ~5 % of it (the hinge
+#: over the load point) and the last ~10 mm of ligament break over ~8 x the peak deflection
+SEPARATION_TIPS = (6e-4, 4.5e-4, 3e-4, 1.5e-4)
+SEPARATION_QUICK = (1.5e-3, 1e-3)
+SEPARATION_STRAIN = 2.5e-3
 #: dips [deg] and (h, h_tip) [m] of the initiation-angle rows: a tip mesh fine enough that the
 #: first cracked cells resolve the slit's 0.5 mm end (at h_tip 1 mm a 3-cell fit resolves
 #: only ~10 deg)
@@ -49,17 +57,19 @@ INIT_LEVEL = (2e-3, 3.5e-4)
 QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3), (4e-3, 1.5e-3))
 REGULARIZATIONS = ("cell", "paper")
 #: the parts of the bench: rock_tension's refinement sequences, the bulk strength, bending,
-#: the initiation angles over dips, the knobs (rate, dt, f32), the 3D bulk strength
-CASES = ("rock", "bulk", "bend", "init", "knob", "bulk3d")
+#: the initiation angles over dips, the knobs (rate, dt, f32), the 3D bulk strength, bending
+#: to separation
+CASES = ("rock", "bulk", "bend", "init", "knob", "bulk3d", "separation")
 #: the two finest levels of a sequence within this of each other: "converged" (the
 #: lattice's cell-level onset scatters a peak by +-2-3 % from mesh to mesh without a trend,
 #: so 2 % would call noise a trend; the issue's own objectivity target is 5 %)
 CONVERGED = 0.05
 
 
-def _run(scene, params, precision="f64", dt_safety=None, probe=False):
+def _run(scene, params, precision="f64", dt_safety=None, probe=False, until=None):
     """(run, summary, wall [s]) of one case; with ``probe`` the crack-tip probe records
-    where cells first crack (initiation angles) and the path angles are taken at the end."""
+    where cells first crack (initiation angles) and the path angles are taken at the end;
+    ``until``: the stop conditions instead of the scene's (SceneRun.run)."""
     from .probes import CrackTipProbe
     from .runner import load_scene
 
@@ -70,14 +80,24 @@ def _run(scene, params, precision="f64", dt_safety=None, probe=False):
         if probe:
             run.crack_probe = CrackTipProbe.for_run(run)
             run.crack_probe.attach(run)
-        run.run(progress=False)
+        run.run(until=until, progress=False)
         wall = time.perf_counter() - t0
     return run, run.summary(), wall
 
 
 def _cost(s, wall):
     return dict(energy_balance_error=s["energy_balance_error"], cells=s["cells"],
-                steps=s["steps"], wall_s=wall)
+                steps=s["steps"], wall_s=wall, machine=_machine())
+
+
+def _machine() -> str:
+    """The CPU model and count a row's wall time was measured on."""
+    from .bench import _cpu_model
+    return f"{_cpu_model()}, {os.cpu_count()} CPUs"
+
+
+#: what the report says of rows from an accuracy.csv written before rows kept their machine
+UNRECORDED = "not recorded (an earlier run)"
 
 
 def _angles(run):
@@ -134,6 +154,36 @@ def _bend_row(reg, h_tip, quick):
     extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
     run, s, wall = _run("three_point_bending", dict(case=2, h_tip=h_tip, regularization=reg,
                                                     drop=0.02, strain_max=6e-3, **extra))
+    return dict(case="bending", sequence="h_tip", regularization=reg, h_tip=h_tip,
+                peak=s["peak_load"], **_bend_energy(run), **_cost(s, wall))
+
+
+def _separation_row(h_tip, quick):
+    """Case II (regularization "cell") run past the drop of the load, to a deflection of
+    SEPARATION_STRAIN x span: the fracture energy over G_F x ligament once the crack has
+    crossed it, and at the first drop to 2 % of the peak (where ``_bend_row`` stops)."""
+    extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
+    strain = SEPARATION_STRAIN * (0.4 if quick else 1.0)
+    run, s, wall = _run("three_point_bending", dict(case=2, h_tip=h_tip, regularization="cell",
+                                                    strain_max=strain, **extra),
+                        until={"strain": strain})
+    H = run.history
+    load, frac = np.asarray(H["load"], float), np.asarray(H["fracture"], float)
+    m, p = run.sim.material, run.scene.params
+    lig = (p["height"] - p["notch_depth"]) * m.thickness * m.G_F
+    k = int(np.argmax(load))
+    low = np.nonzero((np.arange(len(load)) > k) & (load < 0.02 * load[k]))[0]
+    return dict(case="bending_separation", sequence="separation", regularization="cell",
+                h_tip=h_tip, peak=s["peak_load"], **_bend_energy(run),
+                fracture_at_drop_over_GF_ligament=float(frac[low[0]] / lig) if len(low) else math.nan,
+                deflection_end=float(H["deflection"][-1]),
+                load_end_over_peak=float(load[-1] / load[k]), **_cost(s, wall))
+
+
+def _bend_energy(run):
+    """The fracture energy [J] at the end of a bending run over G_F x ligament and over
+    G_F x the crack's length (notch tip to the highest cell with damage >= 1/2 near
+    mid-span), and that length [m]."""
     p = run.scene.params
     lig = p["height"] - p["notch_depth"]
     m = run.sim.material
@@ -141,10 +191,9 @@ def _bend_row(reg, h_tip, quick):
     cen = run.sim.points[run.sim.cells].mean(axis=1)
     cracked = (run.sim.damage() >= 0.5) & (np.abs(cen[:, 0] - p["length"] / 2) < 0.25 * lig)
     length = float(cen[cracked, 1].max() - p["notch_depth"]) if cracked.any() else math.nan
-    return dict(case="bending", sequence="h_tip", regularization=reg, h_tip=h_tip,
-                peak=s["peak_load"], fracture_over_GF_ligament=frac / (m.G_F * lig * m.thickness),
+    return dict(fracture_over_GF_ligament=frac / (m.G_F * lig * m.thickness),
                 crack_length=length,
-                fracture_over_GF_crack=frac / (m.G_F * length * m.thickness), **_cost(s, wall))
+                fracture_over_GF_crack=frac / (m.G_F * length * m.thickness))
 
 
 def richardson(h, v):
@@ -221,6 +270,8 @@ def row_kind(row) -> str:
         return "bulk"
     if row["case"] == "bending":
         return "bend"
+    if row["case"] == "bending_separation":
+        return "separation"
     seq = str(row["sequence"])
     return "init" if seq == "dip" else "knob" if seq.startswith("knob") else "rock"
 
@@ -260,6 +311,8 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
         plan += [("bulk", reg, h) for h in ((8e-3, 6e-3, 4e-3) if quick else BULK_LEVELS)]
         plan += [("bend", reg, t) for t in ((1.5e-3, 1e-3) if quick else BEND_TIPS)]
         plan += [("bulk3d", reg, h) for h in (BULK3D_QUICK if quick else BULK3D_LEVELS)]
+    if "cell" in regs:
+        plan += [("separation", t) for t in (SEPARATION_QUICK if quick else SEPARATION_TIPS)]
     if not quick and "cell" in regs:
         plan += [("rock", "cell", dip, *INIT_LEVEL, "dip") for dip in INIT_DIPS]
         d = levels[2]
@@ -282,6 +335,8 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
             r = _bend_row(item[1], item[2], quick)
         elif kind == "bulk3d":
             r = _bulk_row(item[1], item[2], out)
+        elif kind == "separation":
+            r = _separation_row(item[1], quick)
         else:
             _, reg, dip, (h, t), extra, prec, dt, label = item
             r = _rock_row(reg, dip, h, t, "knob: " + label, extra, prec, dt)
@@ -379,13 +434,27 @@ def _f(v, spec=".3g"):
     return format(v, spec)
 
 
+def _machines(rows) -> str:
+    """Where the rows' wall times come from, when not all from this machine (rows kept
+    from an earlier accuracy.csv with ``keep``)."""
+    here = _machine()
+    counts = {}
+    for r in rows:
+        m = r.get("machine") or UNRECORDED
+        counts[m] = counts.get(m, 0) + 1
+    if set(counts) <= {here}:
+        return ""
+    return "; the wall times are per row from: " + ", ".join(
+        f"{m} ({n} rows)" for m, n in counts.items())
+
+
 def _report(rows, seqs, quick):
     from .bench import _cpu_model
     from .probes import _orientation, mts_angle
 
     L = ["# What accuracy costs: refinement sequences", "",
          f"Machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs"
-         f"{' (quick grid)' if quick else ''}. f64 unless stated. Each sequence's reference is "
+         f"{' (quick grid)' if quick else ''}{_machines(rows)}. f64 unless stated. Each sequence's reference is "
          "Richardson-extrapolated from its three finest levels (observed order p) where the "
          "differences shrink monotonically, else its finest run; a sequence is **converged** "
          f"where its two finest levels agree within {CONVERGED:.0%}.", "",
@@ -462,4 +531,22 @@ def _report(rows, seqs, quick):
                      f"{_f((r['peak'] or math.nan) / 1e3, '.1f')} | "
                      f"{r['fracture_over_GF_ligament']:.3f} | {r['crack_length'] * 1e3:.1f} | "
                      f"{r['fracture_over_GF_crack']:.3f} | {r['cells']} | {r['wall_s']:.1f} |")
+    sep = [r for r in rows if r["case"] == "bending_separation"]
+    if sep:
+        L += ["", "## Three-point bending, Case II, to separation (regularization cell)", "",
+              "The same beams run on past the drop of the load (the crack jumps most of the "
+              "way across the ligament at the peak, dynamically, and the load falls below 2 % "
+              "of the peak for a moment) to a deflection of "
+              f"{SEPARATION_STRAIN * (0.4 if quick else 1.0):g} x span: the dissipated fracture "
+              "energy once the crack has crossed the ligament, against G_F x ligament.", "",
+              "| h_tip [mm] | peak load [kN] | fracture / (G_F x ligament) | at the first 2 % "
+              "drop | crack length [mm] | fracture / (G_F x crack length) | load at the end / "
+              "peak | deflection at the end [mm] | cells | wall [s] |", "|" + "---|" * 10]
+        for r in sorted(sep, key=lambda r: -r["h_tip"]):
+            L.append(f"| {r['h_tip'] * 1e3:.2f} | {_f((r['peak'] or math.nan) / 1e3, '.1f')} | "
+                     f"{r['fracture_over_GF_ligament']:.3f} | "
+                     f"{_f(r['fracture_at_drop_over_GF_ligament'], '.3f')} | "
+                     f"{r['crack_length'] * 1e3:.1f} | {r['fracture_over_GF_crack']:.3f} | "
+                     f"{r['load_end_over_peak']:.3f} | {r['deflection_end'] * 1e3:.3f} | "
+                     f"{r['cells']} | {r['wall_s']:.1f} |")
     return "\n".join(L) + "\n"
