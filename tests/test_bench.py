@@ -76,3 +76,24 @@ def test_bench_accuracy_reruns_one_part_and_keeps_the_rest(tmp_path, capsys):
     assert main(["bench", "accuracy", "--cases", "bulk", "bend2", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("error: cases: must be among rock, bulk, bend, init, knob")
+
+
+def test_report_shows_the_bending_runs_to_separation_and_where_each_row_ran():
+    """REPORT.md from the measured accuracy.csv: the separation table lists each level's
+    energy over G_F x ligament as measured (within the 0.9-1.1 of the issue), and the
+    header says which machines the kept rows' wall times come from."""
+    from pathlib import Path
+
+    from ti_swdvib.convergence import _analyse, _read_rows, _report
+    rows = _read_rows(Path(__file__).parents[1] / "docs" / "accuracy.csv")
+    sep = sorted((r for r in rows if r["case"] == "bending_separation"), key=lambda r: -r["h_tip"])
+    assert [r["h_tip"] for r in sep] == [6e-4, 4.5e-4, 3e-4, 1.5e-4]
+    assert all(0.9 <= r["fracture_over_GF_ligament"] <= 1.1 for r in sep)
+    assert all(r["fracture_at_drop_over_GF_ligament"] < 0.8 for r in sep)  # the snap's stop
+    report = _report(rows, _analyse(rows), quick=False)
+    table = report.split("to separation")[1]
+    for r in sep:
+        assert f"| {r['h_tip'] * 1e3:.2f} | " in table
+        assert f"| {r['fracture_over_GF_ligament']:.3f} | " in table
+    machines = {r["machine"] for r in rows}
+    assert len(machines) == 2 and all(f"{m} (" in report for m in machines)
