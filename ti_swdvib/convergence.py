@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import Counter
 import platform
 import time
 import warnings
@@ -49,6 +50,8 @@ BEND_TIPS = (6e-4, 4.5e-4, 3e-4, 1.5e-4, 1e-4)
 SEPARATION_TIPS = (6e-4, 4.5e-4, 3e-4, 1.5e-4)
 SEPARATION_QUICK = (1.5e-3, 1e-3)
 SEPARATION_STRAIN = 2.5e-3
+#: the bending rows stop at the first drop of the load below this fraction of the peak
+BEND_DROP = 0.02
 #: dips [deg] and (h, h_tip) [m] of the initiation-angle rows: a tip mesh fine enough that the
 #: first cracked cells resolve the slit's 0.5 mm end (at h_tip 1 mm a 3-cell fit resolves
 #: only ~10 deg)
@@ -153,7 +156,7 @@ def _bend_row(reg, h_tip, quick):
     length (notch tip to the highest cracked cell)."""
     extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
     run, s, wall = _run("three_point_bending", dict(case=2, h_tip=h_tip, regularization=reg,
-                                                    drop=0.02, strain_max=6e-3, **extra))
+                                                    drop=BEND_DROP, strain_max=6e-3, **extra))
     return dict(case="bending", sequence="h_tip", regularization=reg, h_tip=h_tip,
                 peak=s["peak_load"], **_bend_energy(run), **_cost(s, wall))
 
@@ -163,21 +166,31 @@ def _separation_row(h_tip, quick):
     SEPARATION_STRAIN x span: the fracture energy over G_F x ligament once the crack has
     crossed it, and at the first drop to 2 % of the peak (where ``_bend_row`` stops)."""
     extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
-    strain = SEPARATION_STRAIN * (0.4 if quick else 1.0)
+    strain = _separation_strain(quick)
     run, s, wall = _run("three_point_bending", dict(case=2, h_tip=h_tip, regularization="cell",
                                                     strain_max=strain, **extra),
                         until={"strain": strain})
     H = run.history
     load, frac = np.asarray(H["load"], float), np.asarray(H["fracture"], float)
-    m, p = run.sim.material, run.scene.params
-    lig = (p["height"] - p["notch_depth"]) * m.thickness * m.G_F
     k = int(np.argmax(load))
-    low = np.nonzero((np.arange(len(load)) > k) & (load < 0.02 * load[k]))[0]
+    low = np.nonzero((np.arange(len(load)) > k) & (load < BEND_DROP * load[k]))[0]
+    at_drop = float(frac[low[0]] / _GF_ligament(run)) if len(low) else math.nan
     return dict(case="bending_separation", sequence="separation", regularization="cell",
                 h_tip=h_tip, peak=s["peak_load"], **_bend_energy(run),
-                fracture_at_drop_over_GF_ligament=float(frac[low[0]] / lig) if len(low) else math.nan,
+                fracture_at_drop_over_GF_ligament=at_drop,
                 deflection_end=float(H["deflection"][-1]),
                 load_end_over_peak=float(load[-1] / load[k]), **_cost(s, wall))
+
+
+def _separation_strain(quick) -> float:
+    """Deflection / span the separation rows run to (the quick grid's beams are coarser)."""
+    return SEPARATION_STRAIN * (0.4 if quick else 1.0)
+
+
+def _GF_ligament(run) -> float:
+    """G_F x the ligament's area [J] of a bending run's beam (notch tip to the top)."""
+    p, m = run.scene.params, run.sim.material
+    return m.G_F * (p["height"] - p["notch_depth"]) * m.thickness
 
 
 def _bend_energy(run):
@@ -191,7 +204,7 @@ def _bend_energy(run):
     cen = run.sim.points[run.sim.cells].mean(axis=1)
     cracked = (run.sim.damage() >= 0.5) & (np.abs(cen[:, 0] - p["length"] / 2) < 0.25 * lig)
     length = float(cen[cracked, 1].max() - p["notch_depth"]) if cracked.any() else math.nan
-    return dict(fracture_over_GF_ligament=frac / (m.G_F * lig * m.thickness),
+    return dict(fracture_over_GF_ligament=frac / _GF_ligament(run),
                 crack_length=length,
                 fracture_over_GF_crack=frac / (m.G_F * length * m.thickness))
 
@@ -437,23 +450,18 @@ def _f(v, spec=".3g"):
 def _machines(rows) -> str:
     """Where the rows' wall times come from, when not all from this machine (rows kept
     from an earlier accuracy.csv with ``keep``)."""
-    here = _machine()
-    counts = {}
-    for r in rows:
-        m = r.get("machine") or UNRECORDED
-        counts[m] = counts.get(m, 0) + 1
-    if set(counts) <= {here}:
+    counts = Counter(r.get("machine") or UNRECORDED for r in rows)
+    if set(counts) <= {_machine()}:
         return ""
     return "; the wall times are per row from: " + ", ".join(
         f"{m} ({n} rows)" for m, n in counts.items())
 
 
 def _report(rows, seqs, quick):
-    from .bench import _cpu_model
     from .probes import _orientation, mts_angle
 
     L = ["# What accuracy costs: refinement sequences", "",
-         f"Machine: {platform.platform()}, {_cpu_model()}, {os.cpu_count()} CPUs"
+         f"Machine: {platform.platform()}, {_machine()}"
          f"{' (quick grid)' if quick else ''}{_machines(rows)}. f64 unless stated. Each sequence's reference is "
          "Richardson-extrapolated from its three finest levels (observed order p) where the "
          "differences shrink monotonically, else its finest run; a sequence is **converged** "
@@ -537,7 +545,7 @@ def _report(rows, seqs, quick):
               "The same beams run on past the drop of the load (the crack jumps most of the "
               "way across the ligament at the peak, dynamically, and the load falls below 2 % "
               "of the peak for a moment) to a deflection of "
-              f"{SEPARATION_STRAIN * (0.4 if quick else 1.0):g} x span: the dissipated fracture "
+              f"{_separation_strain(quick):g} x span: the dissipated fracture "
               "energy once the crack has crossed the ligament, against G_F x ligament.", "",
               "| h_tip [mm] | peak load [kN] | fracture / (G_F x ligament) | at the first 2 % "
               "drop | crack length [mm] | fracture / (G_F x crack length) | load at the end / "

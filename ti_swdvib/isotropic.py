@@ -173,10 +173,12 @@ def _calibrated_unit(x, area, mu: float):
 UNKNOWN, ZERO = -2, -1
 #: block-pivoting moves ``_nonnegative`` tries from a guessed set before it searches all
 PIVOTS = 4
+#: the bit of each of the six entries in a set's mask
+_BITS = 1 << np.arange(6)
 #: the index in _SUBSETS of each set of entries as a bit mask (ZERO for the empty set)
 _SET_INDEX = np.full(64, ZERO)
 for _k, _s in enumerate(_SUBSETS):
-    _SET_INDEX[np.sum(1 << _s)] = _k
+    _SET_INDEX[_BITS[_s].sum()] = _k
 
 
 def _nonnegative(M, c, guess=None):
@@ -198,7 +200,7 @@ def _nonnegative(M, c, guess=None):
     if len(open_):
         try:
             positive = np.linalg.solve(M[open_], c[open_][..., None])[..., 0] > 0.0
-            guess[open_] = _SET_INDEX[positive @ (1 << np.arange(6))]
+            guess[open_] = _SET_INDEX[positive @ _BITS]
         except np.linalg.LinAlgError:
             pass
     # the guesses, then a few block-pivoting moves from each failed one (keep the entries
@@ -213,17 +215,16 @@ def _nonnegative(M, c, guess=None):
             at = np.nonzero(guess[pending] == k)[0]
             rows = pending[at]
             on = np.zeros(6, bool)
-            if k != ZERO:
-                on[_SUBSETS[k]] = True
             w = np.zeros((len(rows), 6))
             if k != ZERO:
+                on[_SUBSETS[k]] = True
                 w[:, on] = _set_solution(M[rows], c[rows], _SUBSETS[k])
             g = np.einsum("mrq,mr->mq", M[rows], np.einsum("mrq,mq->mr", M[rows], w) - c[rows])
             ok = (w >= 0.0).all(1) & (g[:, ~on] >= 0.0).all(1)
             best[rows[ok]] = w[ok]
             chosen[rows[ok]] = k
             move = (on & (w > 0.0)) | (~on & (g < 0.0))
-            nxt[at] = _SET_INDEX[move @ (1 << np.arange(6))]
+            nxt[at] = _SET_INDEX[move @ _BITS]
             nxt[at[ok]] = UNKNOWN
         guess[pending] = nxt
         pending = pending[nxt != UNKNOWN]
