@@ -11,9 +11,12 @@ top nodes within ``load_width``/2 of mid-span are pushed down at a steady rate.
 G_F = 45 N/m, which needs cells below the crack-band limit (sqrt(area) < 0.58 mm, i.e. sides
 below ~0.9 mm) along the ligament: the ligament band is meshed with ``h_tip``.
 
-Mesh objectivity: the peak load converges once ``h_tip`` resolves the material's
-characteristic length l_ch = E G_F / f_t^2; the refinement sequences and their figures
-are in docs/accuracy_report.md (``ti-swdvib bench accuracy``).
+Mesh objectivity: the notch's half circle is meshed with at least ``notch_segments``
+segments whatever ``h_tip`` (a coarser polygon blunts the notch and raised the peak load
+by 25 % at h_tip 0.6 mm); the peak load then stays within 6.4 % from h_tip 0.6 to 0.1 mm,
+scattering from mesh to mesh without a trend, where the cells at the notch (0.2-0.6 mm)
+are about the material's l_ch = E G_F / f_t^2 = 0.49 mm. The refinement sequences and
+their figures are in docs/accuracy_report.md (``ti-swdvib bench accuracy``).
 
 Columns: load [N] (reaction of the load nodes, positive), deflection [m] (their mean
 displacement, positive down); strain = deflection / span [-] and stress = nominal flexural
@@ -27,6 +30,9 @@ Parameters (name: default [unit] meaning):
     notch_depth: 0.01 [m] notch depth
     notch_width: 1e-3 [m] notch width
     notch_tip: round [-] end of the notch: round (a half circle of diameter notch_width) or square
+    notch_segments: 8 [-] segments (at least) on the round end's half circle, finer than
+        h_tip where needed (a coarser polygon blunts the notch: 134 kN instead of 108 kN at
+        h_tip 0.6 mm)
     h: 5e-3 [m] far-field mesh size (coarse 1e-2, middle 5e-3, fine 2.5e-3)
     h_tip: 3e-4 [m] mesh size at the notch tip and along the ligament (a mesh-objective
         peak needs <= ~0.3 mm, see above; the crack band needs <= ~0.9 mm)
@@ -63,7 +69,7 @@ import math
 
 import numpy as np
 
-from ti_swdvib.params import Choice, Real, validate
+from ti_swdvib.params import Choice, Int, Real, validate
 from ti_swdvib.scene import (
     Scene, expected_time, loading_params, material_of, material_params, steady_loading)
 
@@ -76,6 +82,8 @@ PARAMS = {
     "notch_width": (1e-3, "m", "notch width", Real(0.0, 0.1, open_lo=True)),
     "notch_tip": ("round", "-", "end of the notch: round (a half circle of diameter notch_width) "
                   "or square (two re-entrant corners)", Choice("round", "square")),
+    "notch_segments": (8, "-", "segments (at least) on the round notch end's half circle, finer "
+                       "than h_tip where needed", Int(2, 1000)),
     "h": (5e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (3e-4, "m", "mesh size at the notch tip and along the ligament", Real(1e-5, 1.0)),
     **material_params(E=42.41e9, rho=2700.0, eps_y=1e-3, alpha=0.2),
@@ -105,7 +113,8 @@ def build(**params) -> Scene:
         from ti_swdvib.errors import InputError
         raise InputError("span", f"must be < length = {L:g} m (got {S:g})")
     mesh = notched_beam(L, H, p["notch_depth"], p["h"], notch_width=p["notch_width"],
-                        notch_tip=p["notch_tip"], h_tip=min(p["h_tip"], p["h"]))
+                        notch_tip=p["notch_tip"], h_tip=min(p["h_tip"], p["h"]),
+                        arc_segments=p["notch_segments"])
     mat = material_of(p, G_F=p["G_F"] if p["case"] == 2 else None)
     w1 = (math.pi / S) ** 2 * math.sqrt(mat.E * H ** 2 / (12.0 * mat.rho))
     path, c, extra, loading = steady_loading(p, mat, S, omega_1=w1)

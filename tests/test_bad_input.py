@@ -54,6 +54,7 @@ CASES = [
     ("rock_tension", ["dip=__import__('os').getcwd()"], "dip"),  # data, never evaluated
     ("three_point_bending", ["case=3"], "case"),
     ("three_point_bending", ["notch_depth=0.08"], "notch"),    # deeper than the beam
+    ("three_point_bending", ["notch_segments=1"], "notch_segments"),  # not a polygon
     ("uniaxial_tension", ["eps_y=-1e-3"], "eps_y"),
     ("precracked_plate", ["nu=0.5"], "nu"),
 ]

@@ -46,6 +46,43 @@ def test_richardson_recovers_a_known_limit():
     assert ref == 1.05 and p != p
 
 
+def test_an_interrupted_accuracy_bench_keeps_its_rows_and_resumes(tmp_path, monkeypatch):
+    """Each row is saved as it is measured: a run stopped at its third row (Ctrl-C) leaves
+    the two it had, and the same command again runs only the third, then writes the
+    report and drops the partial file. Another plan does not take them."""
+    import json
+
+    from ti_swdvib import convergence
+    real, calls = convergence._bulk_row, []
+
+    def bulk_row(reg, h, out=None):
+        calls.append(h)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(reg, h, out)
+
+    monkeypatch.setattr(convergence, "_bulk_row", bulk_row)
+    out = str(tmp_path / "acc")
+    kw = dict(quick=True, progress=False, regularizations=("cell",), cases=("bulk",))
+    with pytest.raises(KeyboardInterrupt):
+        convergence.accuracy(out, **kw)
+    partial = tmp_path / "acc" / convergence.PARTIAL
+    saved = json.loads(partial.read_text())
+    assert [r["h"] for r in saved["rows"]] == calls[:2] == [8e-3, 6e-3]
+    assert not (tmp_path / "acc" / "accuracy.csv").exists()  # nothing that looks complete
+    rows = convergence.accuracy(out, **kw)
+    assert calls == [8e-3, 6e-3, 4e-3, 4e-3]  # only the missing row ran again
+    assert [r["h"] for r in rows] == [8e-3, 6e-3, 4e-3]
+    # the kept rows are the saved ones (the report adds its errors to every row)
+    assert all(rows[i][k] == v for i in range(2) for k, v in saved["rows"][i].items())
+    assert not partial.exists()
+    assert len(list(csv.DictReader(open(tmp_path / "acc" / "accuracy.csv")))) == 3
+    # a partial file of another plan (here: another regularization) is not taken
+    convergence._save_partial(str(partial), [("bulk", "paper", 8e-3)], True, saved["rows"][:1])
+    assert convergence._partial_rows(str(partial), [("bulk", "cell", 8e-3)], True) == []
+    assert convergence._partial_rows(str(partial), [("bulk", "paper", 8e-3)], False) == []
+
+
 def test_bench_accuracy_reruns_one_part_and_keeps_the_rest(tmp_path, capsys):
     """``--cases bulk --regularization cell --keep CSV``: only the cell law's bulk strength
     is run (the quick levels); the earlier file's other rows (here a bending row, and the

@@ -183,23 +183,49 @@ def test_two_runs_bitwise_identical_with_fracture():
 
 @pytest.mark.parametrize("math_mode", ["fast", "exact"])
 def test_serial_batches_equal_parallel_launches(math_mode, request):
-    """The serial batched stepping (small meshes) and the parallel launches compute the same
-    steps: bit for bit with exact math; with fast-math (the default) LLVM contracts the
-    fused gather-kick of the parallel path its own way, so to round-off."""
+    """The serial batched stepping (small meshes) and the parallel launches (one a step:
+    Verlet.advance) compute the same steps bit for bit, with exact math and with fast-math
+    (the default; both regularizations), through fracture: the mesh size that picks the
+    way does not change a result. (Before advance, the parallel path's fused gather-kick
+    kernel was round-off apart under fast-math, and another cell failed first: 198 against
+    195 broken bonds on this run with regularization cell.)"""
     if math_mode == "exact":
         request.getfixturevalue("exact_math")
     eff = ("angles", "plasticity", "fracture")
-    # with fast-math the round-off apart can make another cell fail first, and a failing
-    # cell changes 3 bonds at once: the fast variant compares the paper's bond-level law
-    mat = ROCK if math_mode == "exact" else ROCK.replace(regularization="paper")
-    par = _pull_run(eff, mat, serial_below=0)
-    ser = _pull_run(eff, mat, serial_below=10**9)
-    assert par.broken_bonds() == ser.broken_bonds() > 0
-    if math_mode == "exact":
+    # exact math compiles every pass again: the default regularization only
+    mats = [ROCK] if math_mode == "exact" else [ROCK, ROCK.replace(regularization="paper")]
+    for mat in mats:
+        par = _pull_run(eff, mat, serial_below=0)
+        ser = _pull_run(eff, mat, serial_below=10**9)
+        assert not par.batched and ser.batched
+        assert par.broken_bonds() == ser.broken_bonds() > 0
         assert np.array_equal(par.displacements, ser.displacements)
-    else:
-        scale = np.abs(par.displacements).max()
-        assert np.abs(par.displacements - ser.displacements).max() < 1e-9 * scale
+        assert np.array_equal(par.state.v.to_numpy(), ser.state.v.to_numpy())
+        assert par.energies() == ser.energies()
+
+
+def test_the_stepping_way_is_timed_and_changes_no_bit(monkeypatch):
+    """In TUNE_CELLS (here: any mesh) on two threads, the first step() of at least TUNE_MIN
+    steps times serial batches against parallel launches and keeps the faster; the run's
+    bits are those of either way alone. A shorter step() does not tune, and an explicit
+    serial_below never does."""
+    from ti_swdvib import runtime, simulation
+    if (runtime.cpu_threads() or 1) < 2:
+        pytest.skip("one CPU thread steps in serial batches only")
+    monkeypatch.setattr(simulation, "TUNE_CELLS", (0, 10**9))
+    eff = ("angles", "plasticity", "fracture")
+    tuned = _pull_run(eff, ROCK)
+    st = tuned.stepping
+    assert st["tuned"] and st["way"] == ("serial" if tuned.batched else "parallel")
+    assert st["serial_s_per_step"] > 0 and st["parallel_s_per_step"] > 0
+    assert (st["serial_s_per_step"] <= st["parallel_s_per_step"]) == tuned.batched
+    ser = _pull_run(eff, ROCK, serial_below=10**9)
+    assert not ser.stepping["tuned"]
+    assert tuned.n_steps == ser.n_steps == 2000
+    assert np.array_equal(tuned.displacements, ser.displacements)
+    assert tuned.energies() == ser.energies()
+    short = _pull_run(eff, ROCK, steps=simulation.TUNE_MIN - 1)
+    assert not short.stepping["tuned"]
 
 
 @pytest.mark.parametrize("threads, batched", [("1", True), ("2", False)])

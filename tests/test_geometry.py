@@ -344,9 +344,33 @@ def test_notched_beam_round_tip():
     assert exc.value.field == "notch_tip"
 
 
+@pytest.mark.parametrize("h_tip, segments", [(6e-4, 8), (6e-4, 16), (4.5e-4, 8), (1e-4, 8)])
+def test_notched_beam_round_tip_is_resolved_whatever_h_tip(h_tip, segments):
+    """The round end's half circle has at least ``arc_segments`` boundary edges (nodes on
+    the circle), also where h_tip is coarser than the arc; at h_tip 1e-4 m the ligament
+    size is the finer near the apex and gives it more. The rest of the ligament keeps
+    h_tip."""
+    L, D, NOTCH, NW, h = 0.2, 0.05, 0.01, 1e-3, 5e-3
+    r = NW / 2
+    m = geo.notched_beam(L, D, NOTCH, h, notch_width=NW, h_tip=h_tip, notch_tip="round",
+                         arc_segments=segments)
+    X = m.points
+    d = np.hypot(X[:, 0] - L / 2, X[:, 1] - (NOTCH - r))
+    on_arc = (np.abs(d - r) < 1e-9 * r) & (X[:, 1] >= NOTCH - r - 1e-12)
+    # n + 1 nodes on the half circle, both ends included; at most the ligament's h_tip
+    # all along it
+    assert segments + 1 <= on_arc.sum() <= max(segments + 3, 0.5 * np.pi * NW / h_tip + 1)
+    c = m.centroids()
+    far_on_ligament = (np.abs(c[:, 0] - L / 2) < h_tip) & (c[:, 1] > NOTCH + 0.02)
+    assert mean_edge(m, far_on_ligament) == pytest.approx(h_tip, rel=0.25)
+    assert m.quality()["min_angle_deg"] > 20.0
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [
+        (dict(arc_segments=1), "arc_segments"),
+        (dict(arc_segments=8.0), "arc_segments"),
         (dict(notch_depth=0.05), "notch_depth"),
         (dict(notch_depth=0.0), "notch_depth"),
         (dict(h=0.0), "h"),

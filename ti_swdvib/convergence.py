@@ -34,6 +34,7 @@ import warnings
 import numpy as np
 
 from .errors import InputError
+from .geometry import ARC_SEGMENTS
 
 #: (h, h_tip) [m] of the rock_tension refinement sequence
 LEVELS = ((4e-3, 1.5e-3), (3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4), (1e-3, 3.5e-4))
@@ -336,9 +337,19 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
     # the initiation angles are rock_tension runs of their own sequence "dip"
     plan = [item for item in plan
             if ("init" if item[0] == "rock" and item[-1] == "dip" else item[0]) in cases]
+    # each row is saved as it is measured; a run stopped part way (Ctrl-C, a crash, a lost
+    # machine) and started again with the same plan and out keeps the rows it had
+    partial = os.path.join(out, PARTIAL)
+    done = _partial_rows(partial, plan, quick)
     rows = []
     for i, item in enumerate(plan):
         kind = item[0]
+        if i < len(done):
+            rows.append(done[i])
+            if progress:
+                print(f"[{i + 1}/{len(plan)}] kept from {PARTIAL}: {done[i]['case']} "
+                      f"{done[i]['regularization']}", flush=True)
+            continue
         if kind == "rock":
             _, reg, dip, h, t, seq = item
             r = _rock_row(reg, dip, h, t, seq)
@@ -354,12 +365,47 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
             _, reg, dip, (h, t), extra, prec, dt, label = item
             r = _rock_row(reg, dip, h, t, "knob: " + label, extra, prec, dt)
         rows.append(r)
+        _save_partial(partial, plan, quick, rows)
         if progress:
             print(f"[{i + 1}/{len(plan)}] {r['case']} {r['regularization']} {r['sequence']} "
                   f"h {r.get('h', float('nan')) * 1e3:.2f} h_tip "
                   f"{r.get('h_tip', float('nan')) * 1e3:.2f} mm: peak {r['peak']:.5g}, "
                   f"{r['wall_s']:.1f} s", flush=True)
-    return write_reports(out, kept + rows, levels, quick)
+    result = write_reports(out, kept + rows, levels, quick)
+    os.remove(partial)
+    return result
+
+
+#: the rows of an unfinished bench run in its output folder, with the plan they belong to
+PARTIAL = "accuracy.partial.json"
+
+
+def _save_partial(path, plan, quick, rows):
+    """The rows measured so far (atomically, so a kill leaves the last whole file)."""
+    import json
+
+    from .atomic import write_text_atomic
+    write_text_atomic(path, json.dumps({"plan": [repr(p) for p in plan], "quick": quick,
+                                        "rows": rows}, default=float))
+
+
+def _partial_rows(path, plan, quick) -> list[dict]:
+    """The rows of an interrupted run with the same plan (its first rows, in order);
+    none if there is no such file or it was for another plan."""
+    import json
+
+    if not os.path.isfile(path):
+        return []
+    try:
+        with open(path) as f:
+            saved = json.load(f)
+    except (OSError, ValueError):
+        return []
+    names = [repr(p) for p in plan]
+    rows = saved.get("rows", [])
+    if saved.get("quick") != quick or saved.get("plan") != names or len(rows) > len(plan):
+        return []
+    return rows
 
 
 def _typed(v):
@@ -529,7 +575,9 @@ def _report(rows, seqs, quick):
                      f"{r['wall_s']:.1f} |")
     L += ["", "## Three-point bending, Case II", "",
           "Run to 2 % of the peak load; the crack length is from the notch tip to the highest "
-          "cracked cell (damage >= 0.5).", "",
+          "cracked cell (damage >= 0.5). The notch's half circle has at least "
+          f"{ARC_SEGMENTS} segments at every level (the scene's notch_segments), so the "
+          "levels differ in the cells of the process zone, not in the notch's shape.", "",
           "| regularization | h_tip [mm] | peak load [kN] | fracture / (G_F x ligament) | "
           "crack length [mm] | fracture / (G_F x crack length) | cells | wall [s] |",
           "|" + "---|" * 8]

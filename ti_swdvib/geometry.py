@@ -45,6 +45,11 @@ _MAX_CELLS = 20_000_000
 # The size grows from h_tip to h over this many far-field sizes.
 _GRADING_LENGTHS = 2.0
 
+#: segments (at least) on a notched beam's round end (a half circle): its polygon's sagitta
+#: is then under 2 % of the radius, and the notched beam's peak load at h_tip 0.6 mm is
+#: 111.7 / 107.7 / 110.8 kN with 8 / 11 / 16 (134.1 kN with the 4 that h_tip gave it)
+ARC_SEGMENTS = 8
+
 # Geometric lengths below this cannot be built: OpenCASCADE merges points closer than
 # its tolerance of 1e-7 m (a thinner slit or notch fails with "command not done").
 _MIN_LENGTH = 1e-6
@@ -198,26 +203,41 @@ def _gmsh_model(name: str):
                     pass
 
 
+def _graded(field, size: float, h: float, radius: float, points=(), curves=(),
+            sampling: int = 20) -> int:
+    """A Threshold field: ``size`` within ``radius`` of the points and curves, growing to h
+    over _GRADING_LENGTHS x h beyond."""
+    dist = field.add("Distance")
+    if points:
+        field.setNumbers(dist, "PointsList", list(points))
+    if curves:
+        field.setNumbers(dist, "CurvesList", list(curves))
+        field.setNumber(dist, "Sampling", int(sampling))
+    f = field.add("Threshold")
+    field.setNumber(f, "InField", dist)
+    field.setNumber(f, "SizeMin", size)
+    field.setNumber(f, "SizeMax", h)
+    field.setNumber(f, "DistMin", radius)
+    field.setNumber(f, "DistMax", radius + _GRADING_LENGTHS * h)
+    return f
+
+
 def _set_size(gmsh, h: float, h_tip: float | None = None, radius: float = 0.0,
-              points=(), curves=(), sampling: int = 20) -> None:
-    """Background size: ``h`` far away, ``h_tip`` within ``radius`` of the given entities."""
+              points=(), curves=(), sampling: int = 20, fine=None) -> None:
+    """Background size: ``h`` far away, ``h_tip`` within ``radius`` of the given entities;
+    ``fine``: (curves, size) meshed at ``size`` (graded to h like the rest), the smaller
+    of the two sizes where both apply."""
     field = gmsh.model.mesh.field
     if h_tip is None or not (points or curves):
         f = field.add("MathEval")
         field.setString(f, "F", repr(float(h)))
     else:
-        dist = field.add("Distance")
-        if points:
-            field.setNumbers(dist, "PointsList", list(points))
-        if curves:
-            field.setNumbers(dist, "CurvesList", list(curves))
-            field.setNumber(dist, "Sampling", int(sampling))
-        f = field.add("Threshold")
-        field.setNumber(f, "InField", dist)
-        field.setNumber(f, "SizeMin", h_tip)
-        field.setNumber(f, "SizeMax", h)
-        field.setNumber(f, "DistMin", radius)
-        field.setNumber(f, "DistMax", radius + _GRADING_LENGTHS * h)
+        f = _graded(field, h_tip, h, radius, points, curves, sampling)
+    if fine is not None:
+        both = field.add("Min")
+        field.setNumbers(both, "FieldsList",
+                         [f, _graded(field, fine[1], h, 0.0, curves=fine[0], sampling=sampling)])
+        f = both
     field.setAsBackgroundMesh(f)
     gmsh.option.setNumber("Mesh.MeshSizeMax", h)
 
@@ -442,14 +462,18 @@ def plate_with_central_crack(width: float, height: float, crack_length: float, h
 @cached_mesh
 def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
                  notch_width: float = 1e-3, h_tip: float | None = None,
-                 notch_tip: str = "square") -> Mesh:
+                 notch_tip: str = "square", arc_segments: int = ARC_SEGMENTS) -> Mesh:
     """Beam ``[0, length] x [0, height]`` [m] with a central notch cut up from the bottom.
 
     The notch is ``notch_width`` wide and ``notch_depth`` deep, centred at
     ``x = length / 2``; ``notch_tip`` "square" ends it flat (two re-entrant corners),
     "round" in a half circle of diameter ``notch_width`` (a saw cut's end) whose apex is at
     ``notch_depth``.  Sizes [m]: ``h`` far field, ``h_tip`` (default h/4)
-    at the notch tip and along the ligament above it (the expected crack path).
+    at the notch tip and along the ligament above it (the expected crack path). A round
+    end's half circle is meshed with at least ``arc_segments`` segments (cells of at most
+    pi notch_width / (2 arc_segments) along it, graded to h like the rest; finer where
+    h_tip is): a coarser polygon blunts the notch, and the peak load of a notched beam then
+    moves with h_tip (134 against 108 kN at h_tip 0.6 mm, docs/accuracy_report.md).
 
     The returned mesh has ``tips = [[length / 2, notch_depth]]`` and
     ``crack = dict(center, direction, length, width, dip, ends)`` describing
@@ -470,6 +494,9 @@ def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
         raise InputError("notch_width", f"must be < length = {length:g} m (got {notch_width:g})")
     if notch_tip not in ("square", "round"):
         raise InputError("notch_tip", f"must be 'square' or 'round' (got {notch_tip!r})")
+    if isinstance(arc_segments, bool) or not isinstance(arc_segments, (int, np.integer)) \
+            or arc_segments < 2:
+        raise InputError("arc_segments", f"must be an integer >= 2 (got {arc_segments!r})")
     if notch_tip == "round" and 0.5 * notch_width > notch_depth:
         raise InputError("notch_width", f"must be <= 2 notch_depth = {2 * notch_depth:g} m for a "
                                         f"round notch tip (got {notch_width:g})")
@@ -508,7 +535,13 @@ def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
         ligament = occ.addLine(p_tip, p_top)
         occ.synchronize()
         sampling = max(20, int(math.ceil((height - notch_depth) / (0.25 * h_tip))) + 1)
-        _set_size(gmsh, h, h_tip, radius, points=[p_tip], curves=[ligament], sampling=sampling)
+        fine = None
+        h_arc = 0.5 * math.pi * notch_width / arc_segments
+        if notch_tip == "round":
+            arcs = [t for _, t in gmsh.model.getEntities(1) if gmsh.model.getType(1, t) == "Circle"]
+            fine = (arcs, h_arc)
+        _set_size(gmsh, h, h_tip, radius, points=[p_tip], curves=[ligament], sampling=sampling,
+                  fine=fine)
         mesh = _generate(gmsh, name)
 
     mesh.tips = tip[None, :].copy()

@@ -21,10 +21,10 @@ BATCH = 1024
 class Verlet:
     """Kick-drift of the nodes, and whole steps composed with a ForcePass.
 
-    Two ways to run the same arithmetic: one launch per pass (parallel over nodes and
-    cells, for large meshes), or one launch for a batch of steps with every loop serial
-    (small meshes, where Taichi's launch overhead would dominate). No atomics in either,
-    so both give the same bits.
+    Two ways to run the same arithmetic: one launch a step (``advance``: parallel over
+    cells, then nodes; large meshes), or one launch for a batch of steps with every loop
+    serial (small meshes, where Taichi's launch overhead would dominate). No atomics in
+    either, so both give the same bits.
     """
 
     def __init__(self, cell, model, state, forces, damping: bool, real):
@@ -68,15 +68,24 @@ class Verlet:
             self.kick_node(i, dt, c, s)
 
     @ti.kernel
-    def gather_kick(self, dt: float, c: float, s: ti.i32):
-        """The end of one step and the start of the next in one launch: each node gathers
-        its force (and the work of the step just taken), then kicks and drifts with it.
-        Node by node this is the same arithmetic as gather then kick_drift: bitwise so with
-        exact math; under fast-math LLVM may contract the fused body differently (round-off
-        apart, docs/measurements.md). Faster than two launches."""
+    def advance(self, dt: float, c: float, s: ti.i32, work: ti.i32, kick: ti.i32):
+        """One launch for a step's cell pass and its gather (with ``work``, the work of the
+        step just taken) and, with ``kick``, the next step's kick-drift (load path row s):
+        two parallel loops, one after the other. A launch a step instead of two, and the
+        bits of the serial batches (steps_serial) also under fast-math, where the two
+        launches of a cell pass and a fused gather-kick kernel were round-off apart
+        (tests/test_dynamics.py)."""
+        if ti.static(self.forces.atomic):
+            self.forces.zero_node_forces()
+        for cell in range(self.n_cells[0]):
+            self.forces.cell_store(cell, True)
         for i in range(self.n_nodes[0]):
-            self.forces.gather_node(i, dt, True)
-            self.kick_node(i, dt, c, s)
+            if work != 0:
+                self.forces.gather_node(i, dt, True)
+            else:
+                self.forces.gather_node(i, dt, False)
+            if kick != 0:
+                self.kick_node(i, dt, c, s)
 
     @ti.kernel
     def steps_serial(self, n: ti.i32, dt: float, c: float, first: ti.i32):

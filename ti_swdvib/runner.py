@@ -352,6 +352,7 @@ class SceneRun:
             "largest_cell": float(np.sqrt(sim.cal.area.max())),
             "timing": {"build_s": self.timing["build_s"], "compile_s": self.timing["compile_s"],
                        "run_s": self.timing["run_s"], "cell_steps_per_s": cell_steps,
+                       "stepping": dict(sim.stepping),
                        **{k: self.timing[k] for k in ("render_s", "movie_frames")
                           if k in self.timing}},
             "versions": {"ti_swdvib": __version__, "taichi": ti.__version__,

@@ -20,6 +20,15 @@ from .material import Material, calibrate
 #: meshes with at most this many cells step in serial batches (launch overhead dominates;
 #: the crossover is measured in docs/measurements.md)
 SERIAL_BELOW = 10000
+#: meshes of this many cells on a CPU runtime of two or more threads time both ways on
+#: their first step() of at least TUNE_MIN steps and keep the faster: the crossover moves
+#: with the machine (10-20k cells on the project's Xeon VM, 26-100k on its AMD VM;
+#: docs/measurements.md), and both ways give the same bits, so the choice changes no result
+TUNE_CELLS = (4000, 400_000)
+#: steps in each of the two timed windows of each way (after one step each way, which
+#: compiles or loads its kernel)
+TUNE_STEPS = 10
+TUNE_MIN = 2 + 4 * TUNE_STEPS
 
 ENERGY_KEYS = ("kinetic", "stored", "plastic", "fracture", "damping", "external", "balance_error")
 
@@ -116,6 +125,11 @@ class Simulation:
         else:
             # one CPU thread gains nothing from parallel launches, only their overhead
             self.batched = threads is not None and (len(self.cells) <= SERIAL_BELOW or threads == 1)
+        #: how the steps are taken: "serial" batches or "parallel" launches; with
+        #: "tuned" the measured seconds a step each way took (``step``, TUNE_CELLS)
+        self.stepping = {"way": "serial" if self.batched else "parallel", "tuned": False}
+        self._tune = (serial_below is None and threads is not None and threads > 1
+                      and TUNE_CELLS[0] <= len(self.cells) <= TUNE_CELLS[1])
         self.time = 0.0
         self.n_steps = 0
         self.groups: list[dict] = []
@@ -130,8 +144,7 @@ class Simulation:
         if self.batched:
             self.integrator.steps_serial(0, self.dt, 0.0, -1)
         else:
-            self.forces.cell_pass(True)
-            self.forces.gather(self.dt, False)
+            self.integrator.advance(self.dt, 0.0, 0, 0, 0)
 
     # -- sizes ---------------------------------------------------------------------------
     @property
@@ -223,14 +236,41 @@ class Simulation:
         """Advance n steps of dt. Checks the state for NaN/Inf every ``check_every`` steps and
         at the end; raises InstabilityError naming the step, node, dt and critical dt."""
         runtime.check(self.epoch)
-        from .integrator import BATCH
         n = int(n)
         if n < 0:
             raise InputError("n", f"must be >= 0 (got {n})")
         if self._initial_energy is None and n:
             # whatever was set or prescribed before the first step is the initial state
             self._initial_energy = self._state_energy()
-        integ, forces = self.integrator, self.forces
+        tuned = self._tune_stepping(check_every) if self._tune and n >= TUNE_MIN else 0
+        self._steps(n - tuned, check_every, self.batched)
+        if n and check_every:
+            self.check_finite()
+
+    def _tune_stepping(self, check_every) -> int:
+        """Take TUNE_MIN steps, timing serial batches against parallel launches in
+        alternating windows, and keep the faster way; returns the steps taken."""
+        import time
+
+        best = {True: math.inf, False: math.inf}
+        for batched in (True, False):
+            self._steps(1, check_every, batched)  # its kernel compiled or loaded
+        for _ in range(2):
+            for batched in (True, False):
+                t0 = time.perf_counter()
+                self._steps(TUNE_STEPS, check_every, batched)
+                best[batched] = min(best[batched], (time.perf_counter() - t0) / TUNE_STEPS)
+        self.batched = best[True] <= best[False]
+        self._tune = False
+        self.stepping = {"way": "serial" if self.batched else "parallel", "tuned": True,
+                         "serial_s_per_step": best[True], "parallel_s_per_step": best[False]}
+        return TUNE_MIN
+
+    def _steps(self, n, check_every, batched):
+        """n steps in serial batches (``batched``) or parallel launches, checking the state
+        every ``check_every`` steps of the run."""
+        from .integrator import BATCH
+        integ = self.integrator
         dt, c = self.dt, self.damping
         every = check_every if check_every else n
         done = 0
@@ -242,23 +282,19 @@ class Simulation:
             for g, grp in enumerate(self.groups):
                 buf[:todo, g] = grp["path"].sample(t_next)
             integ.path_buf.from_numpy(buf)
-            if self.batched:
+            if batched:
                 integ.steps_serial(todo, dt, c, 0)
             else:
-                # two launches a step: the gather of one step is fused with the next kick
+                # a launch a step: its cell pass and gather, and the next step's kick
                 integ.kick_drift(dt, c, 0)
                 for s in range(1, todo):
-                    forces.cell_pass(True)
-                    integ.gather_kick(dt, c, s)
-                forces.cell_pass(True)
-                forces.gather(dt, True)
+                    integ.advance(dt, c, s, 1, 1)
+                integ.advance(dt, c, 0, 1, 0)
             self.n_steps += todo
             self.time = self.n_steps * dt
             done += todo
             if check_every and self.n_steps % every == 0:
                 self.check_finite()
-        if n and check_every:
-            self.check_finite()
 
     def residual(self) -> float:
         """Out-of-balance force of the free components relative to the reactions [-]."""
