@@ -206,13 +206,15 @@ def test_serial_batches_equal_parallel_launches(math_mode, request):
 
 def test_the_stepping_way_is_timed_and_changes_no_bit(monkeypatch):
     """In TUNE_CELLS (here: any mesh) on two threads, the first step() of at least TUNE_MIN
-    steps times serial batches against parallel launches and keeps the faster; the run's
-    bits are those of either way alone. A shorter step() does not tune, and an explicit
-    serial_below never does."""
+    steps once TUNE_AFTER_S into the run (here: at once) times serial batches against
+    parallel launches and keeps the faster; the run's bits are those of either way alone.
+    A shorter step() does not tune, a run not yet TUNE_AFTER_S long does not, and an
+    explicit serial_below never does."""
     from ti_swdvib import runtime, simulation
     if (runtime.cpu_threads() or 1) < 2:
         pytest.skip("one CPU thread steps in serial batches only")
     monkeypatch.setattr(simulation, "TUNE_CELLS", (0, 10**9))
+    monkeypatch.setattr(simulation, "TUNE_AFTER_S", 0.0)
     eff = ("angles", "plasticity", "fracture")
     tuned = _pull_run(eff, ROCK)
     st = tuned.stepping
@@ -226,6 +228,8 @@ def test_the_stepping_way_is_timed_and_changes_no_bit(monkeypatch):
     assert tuned.energies() == ser.energies()
     short = _pull_run(eff, ROCK, steps=simulation.TUNE_MIN - 1)
     assert not short.stepping["tuned"]
+    monkeypatch.setattr(simulation, "TUNE_AFTER_S", 1e9)
+    assert not _pull_run(eff, ROCK).stepping["tuned"]
 
 
 @pytest.mark.parametrize("threads, batched", [("1", True), ("2", False)])

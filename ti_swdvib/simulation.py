@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -20,15 +21,19 @@ from .material import Material, calibrate
 #: meshes with at most this many cells step in serial batches (launch overhead dominates;
 #: the crossover is measured in docs/measurements.md)
 SERIAL_BELOW = 10000
-#: meshes of this many cells on a CPU runtime of two or more threads time both ways on
-#: their first step() of at least TUNE_MIN steps and keep the faster: the crossover moves
-#: with the machine (10-20k cells on the project's Xeon VM, 26-100k on its AMD VM;
-#: docs/measurements.md), and both ways give the same bits, so the choice changes no result
+#: meshes of this many cells on a CPU runtime of two or more threads time both ways on a
+#: step() of at least TUNE_MIN steps (once TUNE_AFTER_S into the run) and keep the faster:
+#: the crossover moves with the machine (10-20k cells on the project's Xeon VM, 26-100k on
+#: its AMD VM; docs/measurements.md), and both ways give the same bits, so the choice
+#: changes no result
 TUNE_CELLS = (4000, 400_000)
 #: steps in each of the two timed windows of each way (after one step each way, which
 #: compiles or loads its kernel)
 TUNE_STEPS = 10
 TUNE_MIN = 2 + 4 * TUNE_STEPS
+#: and only once the run has stepped this long [s]: the other way's kernel compiles (up to
+#: a minute for a 3D pass with an empty kernel cache), which only a long run wins back
+TUNE_AFTER_S = 20.0
 
 ENERGY_KEYS = ("kinetic", "stored", "plastic", "fracture", "damping", "external", "balance_error")
 
@@ -130,6 +135,7 @@ class Simulation:
         self.stepping = {"way": "serial" if self.batched else "parallel", "tuned": False}
         self._tune = (serial_below is None and threads is not None and threads > 1
                       and TUNE_CELLS[0] <= len(self.cells) <= TUNE_CELLS[1])
+        self._stepped_s = 0.0  # wall time in step() so far [s]
         self.time = 0.0
         self.n_steps = 0
         self.groups: list[dict] = []
@@ -242,16 +248,18 @@ class Simulation:
         if self._initial_energy is None and n:
             # whatever was set or prescribed before the first step is the initial state
             self._initial_energy = self._state_energy()
-        tuned = self._tune_stepping(check_every) if self._tune and n >= TUNE_MIN else 0
+        tuned = 0
+        if self._tune and n >= TUNE_MIN and self._stepped_s >= TUNE_AFTER_S:
+            tuned = self._tune_stepping(check_every)
+        t0 = time.perf_counter()
         self._steps(n - tuned, check_every, self.batched)
+        self._stepped_s += time.perf_counter() - t0
         if n and check_every:
             self.check_finite()
 
     def _tune_stepping(self, check_every) -> int:
         """Take TUNE_MIN steps, timing serial batches against parallel launches in
         alternating windows, and keep the faster way; returns the steps taken."""
-        import time
-
         best = {True: math.inf, False: math.inf}
         for batched in (True, False):
             self._steps(1, check_every, batched)  # its kernel compiled or loaded
