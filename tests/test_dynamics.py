@@ -211,12 +211,12 @@ def test_the_stepping_way_is_timed_and_changes_no_bit(monkeypatch):
     A shorter step() does not tune, a run not yet TUNE_AFTER_S long does not, and an
     explicit serial_below never does."""
     from ti_swdvib import runtime, simulation
-    if (runtime.cpu_threads() or 1) < 2:
-        pytest.skip("one CPU thread steps in serial batches only")
     monkeypatch.setattr(simulation, "TUNE_CELLS", (0, 10**9))
     monkeypatch.setattr(simulation, "TUNE_AFTER_S", 0.0)
     eff = ("angles", "plasticity", "fracture")
     tuned = _pull_run(eff, ROCK)
+    if (runtime.cpu_threads() or 1) < 2:
+        pytest.skip("one CPU thread steps in serial batches only")
     st = tuned.stepping
     assert st["tuned"] and st["way"] == ("serial" if tuned.batched else "parallel")
     assert st["serial_s_per_step"] > 0 and st["parallel_s_per_step"] > 0
