@@ -31,8 +31,8 @@ Parameters (name: default [unit] meaning):
     notch_width: 1e-3 [m] notch width
     notch_tip: round [-] end of the notch: round (a half circle of diameter notch_width) or square
     notch_segments: 8 [-] segments (at least) on the round end's half circle, finer than
-        h_tip where needed (a coarser polygon blunts the notch: 134 kN instead of 108 kN at
-        h_tip 0.6 mm)
+        h_tip where needed (a coarser polygon blunts the notch: 134.1 kN with 4 segments
+        instead of 111.7 kN with 8 at h_tip 0.6 mm)
     h: 5e-3 [m] far-field mesh size (coarse 1e-2, middle 5e-3, fine 2.5e-3)
     h_tip: 3e-4 [m] mesh size at the notch tip and along the ligament (a mesh-objective
         peak needs <= ~0.3 mm, see above; the crack band needs <= ~0.9 mm)

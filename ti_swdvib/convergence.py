@@ -372,7 +372,8 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
                   f"{r.get('h_tip', float('nan')) * 1e3:.2f} mm: peak {r['peak']:.5g}, "
                   f"{r['wall_s']:.1f} s", flush=True)
     result = write_reports(out, kept + rows, levels, quick)
-    os.remove(partial)
+    if os.path.exists(partial):  # none when the plan was empty
+        os.remove(partial)
     return result
 
 

@@ -473,7 +473,8 @@ def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
     end's half circle is meshed with at least ``arc_segments`` segments (cells of at most
     pi notch_width / (2 arc_segments) along it, graded to h like the rest; finer where
     h_tip is): a coarser polygon blunts the notch, and the peak load of a notched beam then
-    moves with h_tip (134 against 108 kN at h_tip 0.6 mm, docs/accuracy_report.md).
+    moves with h_tip (at h_tip 0.6 mm 134.1 kN with the 4 segments h_tip gave the arc,
+    111.7 kN with 8; docs/accuracy_report.md).
 
     The returned mesh has ``tips = [[length / 2, notch_depth]]`` and
     ``crack = dict(center, direction, length, width, dip, ends)`` describing
