@@ -69,6 +69,7 @@ import math
 
 import numpy as np
 
+from ti_swdvib.geometry import ARC_SEGMENTS
 from ti_swdvib.params import Choice, Int, Real, validate
 from ti_swdvib.scene import (
     Scene, expected_time, loading_params, material_of, material_params, steady_loading)
@@ -82,7 +83,7 @@ PARAMS = {
     "notch_width": (1e-3, "m", "notch width", Real(0.0, 0.1, open_lo=True)),
     "notch_tip": ("round", "-", "end of the notch: round (a half circle of diameter notch_width) "
                   "or square (two re-entrant corners)", Choice("round", "square")),
-    "notch_segments": (8, "-", "segments (at least) on the round notch end's half circle, finer "
+    "notch_segments": (ARC_SEGMENTS, "-", "segments (at least) on the round notch end's half circle, finer "
                        "than h_tip where needed", Int(2, 1000)),
     "h": (5e-3, "m", "far-field mesh size", Real(1e-5, 1.0)),
     "h_tip": (3e-4, "m", "mesh size at the notch tip and along the ligament", Real(1e-5, 1.0)),

@@ -53,6 +53,8 @@ SEPARATION_QUICK = (1.5e-3, 1e-3)
 SEPARATION_STRAIN = 2.5e-3
 #: the bending rows stop at the first drop of the load below this fraction of the peak
 BEND_DROP = 0.02
+#: the quick grid's bending beams: coarser far field, faster loading
+BEND_QUICK = dict(h=8e-3, strain_rate=0.6)
 #: dips [deg] and (h, h_tip) [m] of the initiation-angle rows: a tip mesh fine enough that the
 #: first cracked cells resolve the slit's 0.5 mm end (at h_tip 1 mm a 3-cell fit resolves
 #: only ~10 deg)
@@ -155,7 +157,7 @@ def _bend_row(reg, h_tip, quick):
     """Case II to a load of 2 % of the peak (the crack then crosses most of the ligament):
     peak load, and the fracture energy over G_F x ligament and over G_F x the crack's
     length (notch tip to the highest cracked cell)."""
-    extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
+    extra = BEND_QUICK if quick else {}
     run, s, wall = _run("three_point_bending", dict(case=2, h_tip=h_tip, regularization=reg,
                                                     drop=BEND_DROP, strain_max=6e-3, **extra))
     return dict(case="bending", sequence="h_tip", regularization=reg, h_tip=h_tip,
@@ -166,7 +168,7 @@ def _separation_row(h_tip, quick):
     """Case II (regularization "cell") run past the drop of the load, to a deflection of
     SEPARATION_STRAIN x span: the fracture energy over G_F x ligament once the crack has
     crossed it, and at the first drop to 2 % of the peak (where ``_bend_row`` stops)."""
-    extra = dict(h=8e-3, strain_rate=0.6) if quick else {}
+    extra = BEND_QUICK if quick else {}
     strain = _separation_strain(quick)
     run, s, wall = _run("three_point_bending", dict(case=2, h_tip=h_tip, regularization="cell",
                                                     strain_max=strain, **extra),
@@ -575,7 +577,7 @@ def _report(rows, seqs, quick):
                      f"{r['peak_over_f_t']:.3f} | {r['strain_at_peak']:.4g} | {r['cells']} | "
                      f"{r['wall_s']:.1f} |")
     L += ["", "## Three-point bending, Case II", "",
-          "Run to 2 % of the peak load; the crack length is from the notch tip to the highest "
+          f"Run to {BEND_DROP * 100:g} % of the peak load; the crack length is from the notch tip to the highest "
           "cracked cell (damage >= 0.5). The notch's half circle has at least "
           f"{ARC_SEGMENTS} segments at every level (the scene's notch_segments), so the "
           "levels differ in the cells of the process zone, not in the notch's shape.", "",
@@ -592,11 +594,13 @@ def _report(rows, seqs, quick):
     if sep:
         L += ["", "## Three-point bending, Case II, to separation (regularization cell)", "",
               "The same beams run on past the drop of the load (the crack jumps most of the "
-              "way across the ligament at the peak, dynamically, and the load falls below 2 % "
+              "way across the ligament at the peak, dynamically, and the load falls below "
+              f"{BEND_DROP * 100:g} % "
               "of the peak for a moment) to a deflection of "
               f"{_separation_strain(quick):g} x span: the dissipated fracture "
               "energy once the crack has crossed the ligament, against G_F x ligament.", "",
-              "| h_tip [mm] | peak load [kN] | fracture / (G_F x ligament) | at the first 2 % "
+              "| h_tip [mm] | peak load [kN] | fracture / (G_F x ligament) | at the first "
+              f"{BEND_DROP * 100:g} % "
               "drop | crack length [mm] | fracture / (G_F x crack length) | load at the end / "
               "peak | deflection at the end [mm] | cells | wall [s] |", "|" + "---|" * 10]
         for r in sorted(sep, key=lambda r: -r["h_tip"]):

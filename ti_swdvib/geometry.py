@@ -537,10 +537,9 @@ def notched_beam(length: float, height: float, notch_depth: float, h: float, *,
         occ.synchronize()
         sampling = max(20, int(math.ceil((height - notch_depth) / (0.25 * h_tip))) + 1)
         fine = None
-        h_arc = 0.5 * math.pi * notch_width / arc_segments
         if notch_tip == "round":
             arcs = [t for _, t in gmsh.model.getEntities(1) if gmsh.model.getType(1, t) == "Circle"]
-            fine = (arcs, h_arc)
+            fine = (arcs, 0.5 * math.pi * notch_width / arc_segments)
         _set_size(gmsh, h, h_tip, radius, points=[p_tip], curves=[ligament], sampling=sampling,
                   fine=fine)
         mesh = _generate(gmsh, name)

@@ -130,9 +130,7 @@ class Simulation:
         else:
             # one CPU thread gains nothing from parallel launches, only their overhead
             self.batched = threads is not None and (len(self.cells) <= SERIAL_BELOW or threads == 1)
-        #: how the steps are taken: "serial" batches or "parallel" launches; with
-        #: "tuned" the measured seconds a step each way took (``step``, TUNE_CELLS)
-        self.stepping = {"way": "serial" if self.batched else "parallel", "tuned": False}
+        self._timed = None  # (serial, parallel) [s a step] once _tune_stepping has run
         self._tune = (serial_below is None and threads is not None and threads > 1
                       and TUNE_CELLS[0] <= len(self.cells) <= TUNE_CELLS[1])
         self._stepped_s = 0.0  # wall time in step() so far [s]
@@ -270,9 +268,17 @@ class Simulation:
                 best[batched] = min(best[batched], (time.perf_counter() - t0) / TUNE_STEPS)
         self.batched = best[True] <= best[False]
         self._tune = False
-        self.stepping = {"way": "serial" if self.batched else "parallel", "tuned": True,
-                         "serial_s_per_step": best[True], "parallel_s_per_step": best[False]}
+        self._timed = (best[True], best[False])
         return TUNE_MIN
+
+    @property
+    def stepping(self) -> dict:
+        """How the steps are taken: "serial" batches or "parallel" launches; with "tuned"
+        the measured seconds a step each way took (``step``, TUNE_CELLS)."""
+        out = {"way": "serial" if self.batched else "parallel", "tuned": self._timed is not None}
+        if self._timed is not None:
+            out.update(serial_s_per_step=self._timed[0], parallel_s_per_step=self._timed[1])
+        return out
 
     def _steps(self, n, check_every, batched):
         """n steps in serial batches (``batched``) or parallel launches, checking the state
