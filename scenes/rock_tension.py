@@ -32,7 +32,7 @@ Parameters (name: default [unit] meaning):
     regularization: cell [-] cell (a cell softens as a whole past its peak; mesh-objective) or paper (Eq. 7 per bond)
     calibration: None [-] isotropic (each triangle's bond and corner stiffnesses fitted so it responds isotropically) or cauchy-born (Eq. 6); None: isotropic with regularization cell, cauchy-born with paper
     plastic_flow: None [-] cell (a triangle yields as a whole: one plastic strain tensor) or bond (each bond on its own, the paper's law); None: cell with regularization cell, bond with paper
-    onset: None [-] corrected (a triangle's yield and softening read its strain through the inverse of the lattice's own strain concentration in it: the bulk strength is f_t at any h) or local (its own strain); None: corrected with regularization cell
+    onset: None [-] corrected (a cell's yield and softening read its strain through the inverse of the lattice's own strain concentration in it: the bulk strength is f_t at any h; a tetrahedron reads the smaller of that and its own strain) or local (its own strain); None: corrected with regularization cell
     eps_theta: None [-] corner-angle strain at which a corner fails, fraction of its angle (None: never on its own)
     gamma_N: 0.33 [-] gamma/N of Eq. 7 (regularization paper)
     G_F: 20 [J/m^2] fracture energy (None: Case I)

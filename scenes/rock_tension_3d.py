@@ -40,7 +40,7 @@ Parameters (name: default [unit] meaning):
     regularization: cell [-] cell (a cell softens as a whole past its peak; mesh-objective) or paper (Eq. 7 per bond)
     calibration: None [-] unused with tetrahedra (Cauchy-Born with the mesh-measured relaxation)
     plastic_flow: None [-] cell (a tetrahedron yields as a whole: one plastic strain tensor) or bond (each bond on its own, the paper's law); None: cell with regularization cell, bond with paper
-    onset: None [-] local only for tetrahedra (a tetrahedron's criteria read its own strain; corrected is for triangles)
+    onset: None [-] corrected (a tetrahedron's yield and softening read the smaller of its own strain and that strain through the inverse of the lattice's own strain concentration in it, so the lattice's anisotropy does not make it fail early) or local (its own strain); None: corrected with regularization cell
     eps_theta: None [-] corner-angle strain at which a corner fails, fraction of its angle (None: never on its own)
     gamma_N: 0.33 [-] gamma/N of Eq. 7 (regularization paper; the default stands for the tetrahedron's 0.15)
     G_F: 20 [J/m^2] fracture energy (None: Case I)

@@ -136,9 +136,12 @@ def test_onset_input_is_checked():
     with pytest.raises(InputError, match="^onset: corrected needs regularization 'cell'"):
         MAT.replace(onset="corrected", regularization="paper")
     tets = box(0.01, 0.01, 0.01, 5e-3)
-    with pytest.raises(InputError, match="^onset: corrected is for triangles"):
-        calibrate(MAT.replace(onset="corrected"), tets.points, tets.cells)
-    assert calibrate(MAT, tets.points, tets.cells).onset is None  # None: local for tetrahedra
+    # tetrahedra: None is corrected too (a 6 x 6 A^-1 per cell), local reads its own strain
+    A = calibrate(MAT, tets.points, tets.cells).onset
+    assert A.shape == (len(tets.cells), 6, 6)
+    np.testing.assert_array_equal(A, calibrate(MAT.replace(onset="corrected"), tets.points,
+                                               tets.cells).onset)
+    assert calibrate(MAT.replace(onset="local"), tets.points, tets.cells).onset is None
 
 
 def test_the_correction_is_compiled_in_only_where_a_run_asks_for_it():

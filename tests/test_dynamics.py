@@ -228,8 +228,8 @@ def test_the_stepping_way_is_timed_and_changes_no_bit(monkeypatch):
     assert tuned.energies() == ser.energies()
     short = _pull_run(eff, ROCK, steps=simulation.TUNE_MIN - 1)
     assert not short.stepping["tuned"]
-    monkeypatch.setattr(simulation, "TUNE_AFTER_S", 1e9)
-    assert not _pull_run(eff, ROCK).stepping["tuned"]
+    monkeypatch.setattr(simulation, "TUNE_AFTER_S", 1e9)  # long enough a step(), too early
+    assert not _pull_run(eff, ROCK, steps=simulation.TUNE_MIN).stepping["tuned"]
 
 
 @pytest.mark.parametrize("threads, batched", [("1", True), ("2", False)])

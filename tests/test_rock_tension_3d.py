@@ -332,9 +332,10 @@ def test_a_coarse_run_reaches_a_sane_peak():
     f_t = strength_3d(sc.material)
     assert np.all(np.isfinite(stress))
     assert 0.2 * f_t < stress[i] < 1.1 * f_t, (stress[i], f_t)
-    # pinned: measured 1.351381 MPa (0.347 f_t) on this 3,294-tetrahedron mesh with cell
-    # flow (1.350330 MPa with each bond yielding on its own)
-    assert stress[i] == pytest.approx(1.351381e6, rel=1e-5)
+    # pinned: measured 1.629764 MPa (0.419 f_t) on this 3,294-tetrahedron mesh with cell
+    # flow and the onset correction (the defaults; with onset "local" 1.351381 MPa, 0.347
+    # f_t, and 1.350330 MPa with each bond yielding on its own)
+    assert stress[i] == pytest.approx(1.629764e6, rel=1e-5)
     assert 0 < i < len(rows) - 1 and stress[-1] < 0.5 * stress[i]  # past the peak
     assert sim.broken_bonds() > 0
 

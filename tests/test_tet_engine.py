@@ -93,17 +93,25 @@ def test_tetrahedron_cell_softening_equals_numpy_reference():
     assert np.abs(_cell_forces(sim) - f_ref).max() <= 1e-10 * np.abs(f_ref).max()
     assert np.array_equal(S.alive.to_numpy(), al_ref)
     assert np.abs(S.released.to_numpy() - rel_ref).max() <= 1e-9 * np.abs(rel_ref).max()
-    assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 1e-12 * np.abs(ep_ref).max()
+    # 1e-11, not the elastic pass's 1e-12: the criteria read A^-1 E (the onset correction,
+    # condition of A up to 1e3), which carries the round-off of E into the flow
+    assert np.abs(S.eps_p.to_numpy() - ep_ref).max() <= 1e-11 * np.abs(ep_ref).max()
     names = ("kappa", "kappa_f", "w0")
     assert sim.cell_flow  # the default with plasticity: a tetrahedron yields as a whole
     names += ("gamma_p", "w_plastic")
     flowed = st_ref["gamma_p"] > soft["gamma_p"]
-    assert flowed.sum() > 10, flowed.sum()
+    assert flowed.sum() > 5, flowed.sum()  # 8 of 600 (the onset correction reads many at
+    # A^-1 E, below yield)
     for name in names:
         got, want = getattr(S, name).to_numpy(), st_ref[name]
         assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max(), name
     onset = (al_ref & bit != 0) & (alive & bit == 0)
     assert onset.sum() > 10 and ((al_ref == 0) & (alive != 0)).sum() > 5
+    # the onset correction (the default with regularization "cell"): cells read at A^-1 E,
+    # whose bands are widened, among the onsets, and cells reading their own strain
+    assert cal.onset is not None and cal.onset.shape == (m, 6, 6)
+    k_now, n, fw = ref.equivalent_strain(X, x, cal.c_tr, cal.c_1, cal.onset, factor=True)
+    assert (onset & (fw > 1.0)).sum() >= 5 and (onset & (fw == 1.0)).sum() >= 5
 
 
 def test_tetrahedron_forces_are_minus_energy_gradient_also_inverted():
@@ -186,24 +194,27 @@ def test_a_small_3d_bar_cracks_with_the_energy_balanced():
     """_pull_apart on a 6 x 6 x 18 mm bar (h 2 mm, 711 tetrahedra, 600 steps, a few seconds):
     energy in = stored + kinetic + dissipated, measured 2.0e-3 (the error of the onsets' and
     the flow's dissipation, which falls with dt); it comes apart; a crack crossed it
-    (fracture energy 2.32 x G_F x section, a band several cells wide)."""
+    (fracture energy 3.67 x G_F x section: the fast pull damages a band several cells wide,
+    and with the onset correction, the default, more cells join it than with onset "local",
+    2.32 x, where the lattice's most strained cells go first)."""
     # parallel launches: the pass the reference test above compiles (one 3D cell-flow
     # compile, ~50 s cold, for the default suite instead of two)
     e, final, ratio = _pull_apart(0.006, 0.018, 2e-3, serial_below=0)
     assert abs(e["balance_error"]) < 3e-3, e["balance_error"]
     assert final < 0.05
-    assert 1.0 < ratio < 3.5, ratio
+    assert 1.0 < ratio < 4.5, ratio
     assert e["plastic"] > 0
 
 
 @pytest.mark.slow  # 43 s on 2 cores
 def test_a_3d_bar_cracks_with_the_energy_balanced():
     """_pull_apart on a 12 x 12 x 36 mm bar (h 3 mm): energy in = stored + kinetic +
-    dissipated (measured 1.79e-3 at dt_safety 0.5 and 5.3e-4 at 0.25: the error of the
-    onsets' and the flow's dissipation falls with dt; 7.8e-4 at 0.5 with each bond yielding
-    on its own); the fracture energy is at least G_F x section (a crack crossed it) and
-    here about 3.6 x (the fast pull damages a band several cells wide, not one plane)."""
+    dissipated (measured 1.48e-3 at dt_safety 0.5; with onset local 1.79e-3, and 5.3e-4 at
+    0.25: the error of the onsets' and the flow's dissipation falls with dt; 7.8e-4 at 0.5
+    with each bond yielding on its own); the fracture energy is at least G_F x section (a crack crossed it) and
+    here about 4.1 x (the fast pull damages a band several cells wide, not one plane)."""
     e, final, ratio = _pull_apart(0.012, 0.036, 3e-3)
     assert abs(e["balance_error"]) < 2.5e-3
     assert final < 0.05  # the bar has come apart
-    assert 3.0 < ratio < 4.2, ratio  # measured 3.56 (3.59 with bond flow)
+    assert 3.0 < ratio < 4.2, ratio  # measured 4.11 (3.56 with onset local, 3.59 with
+    # bond flow: the correction lets more cells of the band soften, as in the small bar)

@@ -114,3 +114,16 @@ def test_a_tet_bar_breaks_near_a_measured_fraction_of_the_3d_strength(bar):
     assert 0.6 * f_t < s["peak_stress"] < 0.85 * f_t, s["peak_stress"] / f_t
     assert run.history["stress"][-1] < 0.2 * s["peak_stress"] and s["broken_bonds"] > 0
     assert s["energy_balance_error"] < 0.02
+
+
+def test_the_3d_bulk_strength_with_the_onset_correction(tmp_path):
+    """The bench's 3D bulk row at its coarsest level (a 20 x 40 x 20 mm prism of
+    tetrahedra at h 6 mm, 661 cells, the rock_tension material, regularization "cell"): the
+    tetrahedra read the smaller of their own and their corrected strain (docs/physics_3d.md
+    section 7). Measured 0.907 of the 3D f_t (0.828 with onset "local", which only this
+    level's grips keep from f_t: 0.935 / 0.973 / 0.987 at h 4 / 3 / 2.5 mm, slow bench)."""
+    from ti_swdvib import convergence
+
+    row = convergence._bulk_row("cell", 6e-3, out=str(tmp_path))
+    assert row["case"] == "bulk_strength_3d" and row["cells"] == 661
+    assert row["peak_over_f_t"] == pytest.approx(0.9069, abs=0.002), row["peak_over_f_t"]

@@ -10,7 +10,9 @@ has beyond the mean in the lattice under that load is the lattice's artefact, no
 body's. Each cell's concentration A (E_cell = A E_mean, 3 x 3 on (E00, E11, E01)) is
 measured at set-up from the three uniform stress states, and the onset of softening reads
 the cell's strain through A^-1: the artefact is taken out, and what a notch, a crack or a
-support concentrates (which is not in these loads) is kept.
+support concentrates (which is not in these loads) is kept. Tetrahedra (6 x 6 A) are far
+more anisotropic (A's equivalent strain up to 2.8 x the mean) and read the smaller of E and
+A^-1 E (forces._read_3d, docs/physics_3d.md section 7).
 
 The linear lattice is the constant-strain element of each cell with the stiffness of its
 bonds (k l0^2 along P_e) and corners (lambda along G_c), as in the isotropic fit

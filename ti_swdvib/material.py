@@ -86,15 +86,15 @@ class Material:
               hardening set so that the homogeneous uniaxial peak (f_t at its strain) is the
               bond law's; "bond": each bond yields on its own (the paper's bond law). None
               (default): cell with regularization "cell", bond with "paper".
-    onset     what a triangle's yield and softening criteria read (regularization "cell"):
+    onset     what a cell's yield and softening criteria read (regularization "cell"):
               "corrected" (the default there) its strain through the inverse of the
               concentration the lattice itself puts on it (``ti_swdvib.concentration``:
               measured at set-up under uniform stress on the whole boundary, where the
               body strains uniformly), so a cell the isotropic fit leaves anisotropic, or
               its neighbour, does not start to soften before the body it stands for;
-              notches, cracks and supports still concentrate strain. "local": the cell's
-              own strain. Tetrahedra read their own strain (None means local for them;
-              "corrected" is refused).
+              notches, cracks and supports still concentrate strain. A tetrahedron reads
+              the smaller of its own and its corrected strain (docs/physics_3d.md).
+              "local": the cell's own strain.
     """
 
     E: float
@@ -580,9 +580,6 @@ def _calibrate_tetrahedra(m: Material, points, cells, plasticity, fracture, stri
                           relaxation) -> Calibration:
     """``calibrate`` for tetrahedra (docs/physics_3d.md)."""
     _check_nu_3d(m)
-    if m.onset == "corrected":
-        raise InputError("onset", "corrected is for triangles: a tetrahedron's criteria read "
-                         "its own strain (give local or None)")
     if relaxation not in RELAXATIONS:
         raise InputError("relaxation", f"must be one of {', '.join(RELAXATIONS)} "
                                        f"(got {relaxation!r})")
@@ -601,6 +598,9 @@ def _calibrate_tetrahedra(m: Material, points, cells, plasticity, fracture, stri
     failure = _failure(m, l0, k, plasticity, fracture, strict, dim=3,
                        size=(vol ** (2.0 / 3.0))[:, None], t=1.0, largest=vol.max() ** (1 / 3),
                        gamma=_gamma_3d(m), K_bonds=Ks, stacklevel=4)
+    if failure.get("regularization") == "cell" and m.onset_rule == "corrected":
+        from .concentration import onset_correction
+        failure["onset"] = onset_correction(points, cells, k, l0, lam)
     return Calibration(l0=l0, k=k, theta0=theta0, lam=lam, area=vol, node_mass=node_mass,
                        bulk_factor=Ks / K, shear_factor=mus / mu, **failure)
 
@@ -782,9 +782,11 @@ class Calibration:
     #: cell plastic flow (physics/flow.py): the cell yields at eps_y and hardens by h_p [-]
     cell_flow: bool = False
     h_p: float = 0.0
-    #: (m, 3, 3) the inverse of each triangle's strain concentration on (E00, E11, E01)
-    #: (onset "corrected", ti_swdvib.concentration), which its yield and softening criteria
-    #: apply to its strain; None: the identity
+    #: (m, 3, 3) the inverse of each triangle's strain concentration on (E00, E11, E01),
+    #: (m, 6, 6) of each tetrahedron's on (E00, E11, E22, E01, E02, E12) (onset
+    #: "corrected", ti_swdvib.concentration), which its yield and softening criteria apply
+    #: to its strain (a tetrahedron: where that reads less, forces._read_3d); None: the
+    #: identity
     onset: np.ndarray | None = None
 
     @property

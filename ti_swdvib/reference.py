@@ -121,16 +121,18 @@ def bond_dissipation(eps_p, alive, eps_f, law: BondLaw):
     return plastic, frac
 
 
-def equivalent_strain(X, x, c_tr, c_1, onset=None):
+def equivalent_strain(X, x, c_tr, c_1, onset=None, factor=False):
     """Equivalent strain of the softening onset (physics/softening.py) [-] and the
     principal direction (m,dim) of cells with reference nodes X and current nodes x
-    (m,NV,dim): c_tr tr(E) + c_1 E1 of the Green strain E (read through ``onset``, the
-    Calibration's (m, 3, 3) correction of triangles, where given)."""
+    (m,NV,dim): c_tr tr(E) + c_1 E1 of the Green strain E as the criteria read it
+    (``read_strain`` with ``onset``, the Calibration's correction, where given); with
+    ``factor`` also the band width's factor (m,) of read_strain."""
     dim = X.shape[-1]
-    E = corrected_strain(green_strain(X, x), onset)
+    E, f = read_strain(green_strain(X, x), onset, c_tr, c_1)
     w, v = np.linalg.eigh(E)
     tr = w[:, 0] + w[:, 1] if dim == 2 else w[:, 0] + w[:, 1] + w[:, 2]
-    return c_tr * tr + c_1 * w[:, -1], v[:, :, -1]
+    out = (c_tr * tr + c_1 * w[:, -1], v[:, :, -1])
+    return out + (f,) if factor else out
 
 
 def green_strain(X, x):
@@ -142,15 +144,38 @@ def green_strain(X, x):
     return 0.5 * (H + np.swapaxes(H, 1, 2) + np.swapaxes(H, 1, 2) @ H)
 
 
-def corrected_strain(E, onset):
-    """Strain tensors E (m,2,2) of triangles as their criteria read them: A^-1 applied to
-    (E00, E11, E01) with ``onset`` (m,3,3) the Calibration's A^-1 (forces._corrected);
-    E itself where onset is None (and for tetrahedra)."""
-    if onset is None or E.shape[-1] != 2:
-        return E
+def read_strain(E, onset, c_tr, c_1):
+    """(strain tensors (m,dim,dim) of cells as their criteria read them, the factor (m,)
+    their band width is taken times at the onset), from their Green strains E with
+    ``onset`` (m,S,S) the Calibration's A^-1 on (E00, E11, E01) or (E00, E11, E22, E01,
+    E02, E12) (forces._corrected, forces._read_3d). Triangles: A^-1 E, factor 1.
+    Tetrahedra: the one of E and A^-1 E with the smaller equivalent strain c_tr tr + c_1 E1,
+    and kappa(E) / kappa(A^-1 E) where it is A^-1 E (1 elsewhere). E itself, factor 1,
+    where onset is None."""
+    E = np.asarray(E, float)
+    f = np.ones(len(E))
+    if onset is None:
+        return E, f
+    dim = E.shape[-1]
+    pairs = ((0, 0), (1, 1), (0, 1)) if dim == 2 else \
+        ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
     v = np.einsum("mij,mj->mi", np.asarray(onset, float),
-                  np.stack([E[:, 0, 0], E[:, 1, 1], E[:, 0, 1]], 1))
-    return np.stack([np.stack([v[:, 0], v[:, 2]], 1), np.stack([v[:, 2], v[:, 1]], 1)], 1)
+                  np.stack([E[:, a, b] for a, b in pairs], 1))
+    Ec = np.zeros_like(E)
+    for q, (a, b) in enumerate(pairs):
+        Ec[:, a, b] = Ec[:, b, a] = v[:, q]
+    if dim == 2:
+        return Ec, f
+
+    def kappa(T):
+        w = np.linalg.eigvalsh(T)
+        return c_tr * w.sum(-1) + c_1 * w[:, -1]
+
+    kl, kc = kappa(E), kappa(Ec)
+    take = kc < kl
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(take & (kc > 0.0), kl / kc, 1.0)
+    return np.where(take[:, None, None], Ec, E), f
 
 
 def plastic_tensor(X, eps_p):
@@ -202,7 +227,7 @@ def cell_flow(X, x, l0, k, eps_p, gamma, alive, theta0, lam, eps_y, h_p, c_tr, c
     dissipated (m,) [J]). Rankine on the elastic Green strain (the strain read through
     ``onset``, as equivalent_strain) with linear hardening, flow dgamma n n."""
     P = plastic_tensor(X, eps_p)
-    w, v = np.linalg.eigh(corrected_strain(green_strain(X, x), onset) - P)
+    w, v = np.linalg.eigh(read_strain(green_strain(X, x), onset, c_tr, c_1)[0] - P)
     kap = c_tr * w.sum(-1) + c_1 * w[:, -1]
     n = v[:, :, -1]
     dg = np.maximum(kap - (eps_y + h_p * gamma), 0.0) / (c_tr + c_1 + h_p)
@@ -383,11 +408,12 @@ def softening_cell_forces(X, x, l0, k, eps_p, alive, theta0, lam, law: BondLaw, 
     kap = kap_old.copy()
     grew = np.zeros(m, bool)
     if update:
-        k_now, n = equivalent_strain(X, x, soft["c_tr"], soft["c_1"], soft.get("onset"))
+        k_now, n, fw = equivalent_strain(X, x, soft["c_tr"], soft["c_1"], soft.get("onset"),
+                                         factor=True)
         grew = live & (k_now > k0) & (k_now > kap_old)
         onset = grew & ~was_soft
         with np.errstate(divide="ignore"):
-            kf = np.maximum(k0 - s0 + soft["band"] / cell_width(X, n), k0)
+            kf = np.maximum(k0 - s0 + soft["band"] / (cell_width(X, n) * fw), k0)
         kappa_f = np.where(onset, kf, kappa_f)
         alive = np.where(onset, alive | cell.softening_bit, alive)
         kap_old = np.where(onset, k0, kap_old)

@@ -240,12 +240,13 @@ def material_params(E: float, rho: float, eps_y: float, alpha: float, nu: float 
                          "cells yield alike under a uniform load); bond: each bond on its own "
                          "(the paper's law); None: cell with regularization cell, bond with "
                          "paper", Choice("cell", "bond", none=True)),
-        "onset": (None, "-", "corrected: a triangle's yield and softening criteria read its "
+        "onset": (None, "-", "corrected: a cell's yield and softening criteria read its "
                   "strain through the inverse of the strain concentration the lattice itself "
                   "puts on it (measured at set-up under uniform stress), so cells the "
                   "isotropic fit leaves anisotropic do not fail early and the bulk strength is "
-                  "f_t at any h; local: its own strain; None: corrected with regularization "
-                  "cell (tetrahedra: local)", Choice(*ONSETS, none=True)),
+                  "f_t at any h (a tetrahedron reads the smaller of its own and that strain); "
+                  "local: its own strain; None: corrected with regularization cell",
+                  Choice(*ONSETS, none=True)),
         "eps_theta": (None, "-", "corner-angle strain at which a corner loses its stiffness, "
                       "as a fraction of its reference angle (None: never on its own)",
                       Real(0.0, None, open_lo=True, none=True)),

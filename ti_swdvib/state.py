@@ -108,7 +108,8 @@ class Model(FieldSet):
             self.add("eps_f", real, "cell", NB)         # bond failure strain [-]
         if onset_correction:
             # A^-1 of the lattice's strain concentration (Calibration.onset), row-major
-            self.add("onset", real, "cell", 9)
+            S = 3 if d == 2 else 6
+            self.add("onset", real, "cell", S * S)
         if effects.angles:
             self.add("theta0", real, "cell", NC)        # corner reference angle [rad]
             # corner stiffness [J/rad^2]: per corner (NL = NC) or per cell (NL = 1)
@@ -137,7 +138,9 @@ class Model(FieldSet):
         if "eps_f" in self.fields:
             v.eps_f.from_numpy(finite(cal.eps_f).astype(npr))
         if "onset" in self.fields:
-            v.onset.from_numpy(np.ascontiguousarray(cal.onset, dtype=npr).reshape(len(cells), 9))
+            S = cal.onset.shape[-1]
+            v.onset.from_numpy(np.ascontiguousarray(cal.onset, dtype=npr).reshape(len(cells),
+                                                                                  S * S))
         if "theta0" in self.fields:
             v.theta0.from_numpy(cal.theta0.astype(npr))
             lam = np.asarray(cal.lam)
@@ -298,16 +301,20 @@ def _copy_kernels():
     def read(f, out, count):
         for i in range(count):
             if ti.static(hasattr(f, "n")):
-                for c in ti.static(range(f.n)):
-                    out[i, c] = f[i][c]
+                # in runs of at most 32 (Taichi warns of longer unrolled loops; the onset
+                # correction of a tetrahedron has 36 entries)
+                for lo in ti.static(range(0, f.n, 32)):
+                    for c in ti.static(range(lo, min(lo + 32, f.n))):
+                        out[i, c] = f[i][c]
             else:
                 out[i] = f[i]
 
     def write(f, src, count):
         for i in range(count):
             if ti.static(hasattr(f, "n")):
-                for c in ti.static(range(f.n)):
-                    f[i][c] = src[i, c]
+                for lo in ti.static(range(0, f.n, 32)):
+                    for c in ti.static(range(lo, min(lo + 32, f.n))):
+                        f[i][c] = src[i, c]
             else:
                 f[i] = src[i]
 

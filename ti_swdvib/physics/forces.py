@@ -48,8 +48,8 @@ class ForcePass:
         # cell plastic flow (physics/flow.py): the cell yields as a whole, its bonds and
         # corners act about the plastic strain tensor; with cell softening only
         self.cell_flow = self.cell_softening and self.plasticity and bool(cell_flow)
-        # onset "corrected" (triangles): the criteria read the strain through Model.onset;
-        # compiled out otherwise (onset "local", tetrahedra)
+        # onset "corrected": the criteria read the strain through Model.onset (tetrahedra:
+        # the smaller of that and their own, _read_3d); compiled out with onset "local"
         self.onset_correction = self.cell_softening and bool(onset_correction)
         self.atomic = assembly == "atomic"
         self.params = FieldSet({"law": len(LAW)})
@@ -192,7 +192,7 @@ class ForcePass:
         """The strain E of cell c as its criteria read it: with the onset correction
         (triangles), A^-1 E with A the lattice's strain concentration in the cell
         (Model.onset), so what the lattice's own anisotropy adds does not make it yield or
-        soften early; else E."""
+        soften early; else E. Tetrahedra: _read_3d."""
         out = E
         if ti.static(self.onset_correction and self.dim == 2):
             M = self.onset[c]
@@ -200,6 +200,55 @@ class ForcePass:
                              M[3] * E[0] + M[4] * E[1] + M[5] * E[2],
                              M[6] * E[0] + M[7] * E[1] + M[8] * E[2]])
         return out
+
+    @ti.func
+    def _read_3d(self, c, E, floor, yielded):
+        """Tetrahedra with the onset correction: (the strain tensor cell c's criteria read,
+        its equivalent strain and principal direction as _rankine_past(., floor) gives them,
+        the factor its band width is taken times at the onset). The tensor read is the one
+        of E and A^-1 E (A: Model.onset, on (E00, E11, E22, E01, E02, E12)) with the smaller
+        equivalent strain, and the factor kappa(E) / kappa(A^-1 E) >= 1 where it is A^-1 E:
+        a cell the lattice strains more than the mean is read at the mean, one it strains
+        less reads its own strain (A^-1 would amplify it, and next to a held face, where
+        the uniform-stress solve does not see the support, that makes those cells fail
+        first), and the band keeps G_F: a cell read at 1/f of its strain dissipates f times
+        per unit volume. Decided on the bounds where the smaller does not pass ``floor`` and
+        the cell has not yielded (nothing then depends on which is read)."""
+        c_tr, c_1 = self._c("c_tr"), self._c("c_1")
+        kl = rankine_bound_3d(E, c_tr, c_1)
+        out, k = E, kl
+        n = ti.Vector.zero(self.real, 3)
+        fw = 1.0 + 0.0 * kl
+        # below floor on its own strain the smaller of the two is too: A^-1 is loaded only
+        # for the cells near a threshold and the yielded ones (36 numbers a cell)
+        if yielded or kl > floor:
+            M = self.onset[c]
+            v = ti.Vector([E[0, 0], E[1, 1], E[2, 2], E[0, 1], E[0, 2], E[1, 2]])
+            w = ti.Vector.zero(self.real, 6)
+            for r in ti.static(range(6)):
+                acc = 0.0 * v[0]
+                for q in ti.static(range(6)):
+                    acc += M[6 * r + q] * v[q]
+                w[r] = acc
+            Ec = ti.Matrix([[w[0], w[3], w[4]], [w[3], w[1], w[5]], [w[4], w[5], w[2]]])
+            kc = rankine_bound_3d(Ec, c_tr, c_1)
+            if kc < kl:
+                out, k = Ec, kc
+            if yielded or ti.min(kl, kc) > floor:
+                # a loop, not two inlined eigen solves (each is much of the pass's compile
+                # time)
+                for t in range(2):
+                    T = E
+                    if t == 1:
+                        T = Ec
+                    kt, nt = rankine_3d(T, c_tr, c_1)
+                    if t == 0:
+                        out, k, n, kl = E, kt, nt, kt
+                    elif kt < kl:
+                        out, k, n = Ec, kt, nt
+                        if kt > 0.0:
+                            fw = kl / kt
+        return out, k, n, fw
 
     @ti.func
     def _rankine(self, E):
@@ -320,13 +369,14 @@ class ForcePass:
         return out, gam + dg, dg, work, dthp_out
 
     @ti.func
-    def _softening(self, c, alive, Xr, ur, Gi, update: ti.template()):
+    def _softening(self, c, alive, Xr, ur, Gi, yielded, update: ti.template()):
         """Cell softening state of cell c: (1 - D now, 1 - D before this pass, kappa,
         whether kappa grew, alive with the softening bit, and with ``update`` the
         equivalent strain now, its principal direction and the Green strain tensor; Gi:
         _reference_inverse). Past kappa0 for the first time the cell's kappa_f is fixed
         from its width across the principal direction."""
         om = 1.0 + 0.0 * self.l0[c][0]
+        fw = om  # the band width's factor (_read_3d)
         om_old = om
         kap_old = 0.0 * om
         kap = kap_old
@@ -340,19 +390,22 @@ class ForcePass:
                 kap_old = self.kappa[c]
                 kap = kap_old
             if ti.static(update):
-                E = self._corrected(c, self._green(Xr, ur, Gi))
                 # what is decided on k_now: growth past kappa0 and kappa, and (cell flow,
                 # a cell that has not yielded) yield past eps_y
                 floor = ti.max(self._c("kappa0"), kap_old)
                 if ti.static(self.cell_flow):
                     floor = ti.min(floor, self._c("eps_y"))
-                k_now, n = self._rankine_past(E, floor)
+                if ti.static(self.onset_correction and self.dim == 3):
+                    E, k_now, n, fw = self._read_3d(c, self._green(Xr, ur, Gi), floor, yielded)
+                else:
+                    E = self._corrected(c, self._green(Xr, ur, Gi))
+                    k_now, n = self._rankine_past(E, floor)
                 if k_now > self._c("kappa0") and k_now > kap_old:
                     kap = k_now
                     grew = True
                     if not softening:
                         # onset: kappa_f such that a band this cell wide dissipates G_F
-                        w = width_across(Xr, n, self.NV)
+                        w = width_across(Xr, n, self.NV) * fw
                         kf = self._c("kappa0") - self._c("s0") + self._c("band") / w
                         self.kappa_f[c] = ti.max(kf, self._c("kappa0"))
                         alive |= soft_bit
@@ -405,9 +458,16 @@ class ForcePass:
         k_now, n_now = 0.0 * one, ti.Vector.zero(self.real, self.dim)
         E = self._zero_tensor()
         Gi = self._reference_inverse(Xr)
+        # cell flow: most cells of a run never yield: their plastic strains are zero, and
+        # only the yielded recover their plastic tensor (once a step)
+        yielded = False
+        if ti.static(self.cell_flow):
+            for e in ti.static(range(self.NB)):
+                if ep[e] != 0.0:
+                    yielded = True
         if ti.static(self.cell_softening):
             om, om_old, kap, grew, alive, k_now, n_now, E = self._softening(c, alive, Xr, ur, Gi,
-                                                                             update)
+                                                                             yielded, update)
             frozen = (alive & ti.static(self.softening_bit)) != 0
             failed = (alive & ti.static((1 << self.NB) - 1)) == 0
         # cell flow: the cell yields as a whole until it starts to soften (then its plastic
@@ -415,12 +475,6 @@ class ForcePass:
         # angle changes its plastic strain gives them
         dthp = ti.Vector.zero(self.real, self.NC)
         if ti.static(self.cell_flow):
-            # most cells of a run never yield: their plastic strains are zero, and only the
-            # yielded recover their plastic tensor (once a step)
-            yielded = False
-            for e in ti.static(range(self.NB)):
-                if ep[e] != 0.0:
-                    yielded = True
             P = self._zero_tensor()
             if yielded:
                 P = self._tensor(Xr, Gi, ep)
@@ -610,7 +664,7 @@ class ForcePass:
             failed = False
             if ti.static(self.cell_softening):
                 o, o_old, kap, grew, alive, k_, n_, E_ = self._softening(c, alive, Xr, ur, Gi,
-                                                                         False)
+                                                                         False, False)
                 om = ti.cast(o, ti.f64)
                 failed = (alive & ti.static((1 << self.NB) - 1)) == 0
             stored = ti.f64(0.0)
