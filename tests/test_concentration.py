@@ -142,6 +142,13 @@ def test_onset_input_is_checked():
     np.testing.assert_array_equal(A, calibrate(MAT.replace(onset="corrected"), tets.points,
                                                tets.cells).onset)
     assert calibrate(MAT.replace(onset="local"), tets.points, tets.cells).onset is None
+    # with the corners compiled out, the concentration of the bonds alone (both cell types)
+    for mesh in (tets, rectangle(0.02, 0.02, 5e-3)):
+        cal = calibrate(MAT, mesh.points, mesh.cells, angles=False)
+        bonds = cc.onset_correction(mesh.points[:, :mesh.cells.shape[1] - 1], mesh.cells,
+                                    cal.k, cal.l0, np.zeros(len(mesh.cells)))
+        np.testing.assert_array_equal(cal.onset, bonds)
+        assert not np.array_equal(cal.onset, calibrate(MAT, mesh.points, mesh.cells).onset)
 
 
 def test_the_correction_is_compiled_in_only_where_a_run_asks_for_it():

@@ -577,7 +577,7 @@ def relaxed_moduli(material: Material, points: np.ndarray, cells: np.ndarray):
 
 
 def _calibrate_tetrahedra(m: Material, points, cells, plasticity, fracture, strict,
-                          relaxation) -> Calibration:
+                          relaxation, angles=True) -> Calibration:
     """``calibrate`` for tetrahedra (docs/physics_3d.md)."""
     _check_nu_3d(m)
     if relaxation not in RELAXATIONS:
@@ -598,9 +598,7 @@ def _calibrate_tetrahedra(m: Material, points, cells, plasticity, fracture, stri
     failure = _failure(m, l0, k, plasticity, fracture, strict, dim=3,
                        size=(vol ** (2.0 / 3.0))[:, None], t=1.0, largest=vol.max() ** (1 / 3),
                        gamma=_gamma_3d(m), K_bonds=Ks, stacklevel=4)
-    if failure.get("regularization") == "cell" and m.onset_rule == "corrected":
-        from .concentration import onset_correction
-        failure["onset"] = onset_correction(points, cells, k, l0, lam)
+    _add_onset(failure, m, points, cells, k, l0, lam, angles)
     return Calibration(l0=l0, k=k, theta0=theta0, lam=lam, area=vol, node_mass=node_mass,
                        bulk_factor=Ks / K, shear_factor=mus / mu, **failure)
 
@@ -841,7 +839,7 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
     points, cells = np.asarray(points), np.asarray(cells)
     if points.ndim == 2 and points.shape[1] == 3:
         return _calibrate_tetrahedra(material, points, cells, plasticity, fracture, strict,
-                                     relaxation)
+                                     relaxation, angles)
     m = material
     area, l0, theta0 = cell_geometry(points, cells)
     if np.any(area <= 0):
@@ -860,12 +858,19 @@ def calibrate(material: Material, points: np.ndarray, cells: np.ndarray,
     np.add.at(node_mass, cells.ravel(), np.repeat(m.rho * area * t / 3.0, 3))
     failure = _failure(m, l0, k, plasticity, fracture, strict, dim=2,
                        size=np.sqrt(area)[:, None], t=t, largest=np.sqrt(area.max()))
-    if failure.get("regularization") == "cell" and m.onset_rule == "corrected":
-        from .concentration import onset_correction
-        failure["onset"] = onset_correction(points[:, :2], cells, k, l0,
-                                            lam if angles else np.zeros_like(l0))
+    _add_onset(failure, m, points[:, :2], cells, k, l0, lam, angles)
     return Calibration(l0=l0, k=k, theta0=theta0, lam=lam, area=area, node_mass=node_mass,
                        **failure)
+
+
+def _add_onset(failure: dict, m: Material, points, cells, k, l0, lam, angles: bool) -> None:
+    """failure["onset"]: A^-1 of the lattice's strain concentration (onset "corrected" with
+    regularization "cell"; ti_swdvib.concentration), of the lattice the run steps: without
+    ``angles`` (the corners compiled out) of its bonds alone."""
+    if failure.get("regularization") == "cell" and m.onset_rule == "corrected":
+        from .concentration import onset_correction
+        failure["onset"] = onset_correction(points, cells, k, l0,
+                                            lam if angles else np.zeros_like(lam))
 
 
 def _failure(m: Material, l0, k, plasticity, fracture, strict, dim, size, t, largest,

@@ -25,6 +25,7 @@ import numpy as np
 
 from .cells import TRIANGLE as CELL
 from .cells import for_dim
+from .concentration import _pairs
 
 NV, NB, NC = CELL.NV, CELL.NB, CELL.NC  # nodes, bonds, corners per cell
 BOND_NODES = CELL.bond_nodes
@@ -157,8 +158,7 @@ def read_strain(E, onset, c_tr, c_1):
     if onset is None:
         return E, f
     dim = E.shape[-1]
-    pairs = ((0, 0), (1, 1), (0, 1)) if dim == 2 else \
-        ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+    pairs = _pairs(dim)
     v = np.einsum("mij,mj->mi", np.asarray(onset, float),
                   np.stack([E[:, a, b] for a, b in pairs], 1))
     Ec = np.zeros_like(E)
