@@ -49,7 +49,7 @@ def test_richardson_recovers_a_known_limit():
 def test_an_interrupted_accuracy_bench_keeps_its_rows_and_resumes(tmp_path, monkeypatch):
     """Each row is saved as it is measured: a run stopped at its third row (Ctrl-C) leaves
     the two it had, and the same command again runs only the third, then writes the
-    report and drops the partial file. Another plan does not take them."""
+    report and drops the partial file. Another plan takes them only as far as it agrees."""
     import json
 
     from ti_swdvib import convergence
@@ -81,6 +81,12 @@ def test_an_interrupted_accuracy_bench_keeps_its_rows_and_resumes(tmp_path, monk
     convergence._save_partial(str(partial), [("bulk", "paper", 8e-3)], True, saved["rows"][:1])
     assert convergence._partial_rows(str(partial), [("bulk", "cell", 8e-3)], True) == []
     assert convergence._partial_rows(str(partial), [("bulk", "paper", 8e-3)], False) == []
+    # a plan changed after the rows measured keeps them (e.g. levels added at its end)
+    convergence._save_partial(str(partial), [("bulk", "cell", 8e-3), ("bulk", "cell", 6e-3)], True,
+                              saved["rows"][:2])
+    kept = convergence._partial_rows(str(partial), [("bulk", "cell", 8e-3), ("bulk", "cell", 5e-3)],
+                                     True)
+    assert kept == saved["rows"][:1]
 
 
 def test_bench_accuracy_reruns_one_part_and_keeps_the_rest(tmp_path, capsys):

@@ -181,6 +181,36 @@ def test_two_runs_bitwise_identical_with_fracture():
     assert e["fracture"] > 0 and e["plastic"] > 0
 
 
+@pytest.mark.parametrize("mat", [ROCK, ROCK.replace(regularization="paper")],
+                         ids=["cell", "paper"])
+def test_history_totals_equal_the_sums_in_numpy(mat):
+    """Verlet.totals (one launch a history row) against the sums it replaced: the cells'
+    energies of the per-cell pass summed in numpy, the leapfrog kinetic energy
+    1/2 m v_{n-1/2} . v_{n+1/2} of the free components from the copied velocities and
+    forces, the damping and external work, and the broken bonds from the alive bits; on a
+    damped pull through fracture (both regularizations), to round-off of the summation
+    order."""
+    sim = _pull_run(("angles", "plasticity", "fracture", "damping"), mat, damping=2e4)
+    t = sim.history_totals()
+    sim.forces.cell_energies()
+    cells = sim.state.cell_energy.to_numpy().sum(axis=0)
+    vm = sim.state.v.to_numpy().astype(np.float64)
+    m = sim.cal.node_mass[:, None]
+    a = sim.state.f.to_numpy().astype(np.float64) / m
+    c, dt = sim.damping, sim.dt
+    vp = (vm * (1.0 - 0.5 * c * dt) + dt * a) / (1.0 + 0.5 * c * dt)
+    kinetic = 0.5 * (m * np.where(sim._bc_kind == 0, vm * vp, 0.0)).sum()
+    want = {"stored": cells[0], "plastic": cells[1], "fracture": cells[2], "kinetic": kinetic,
+            "damping": sim.state.w_damp.to_numpy().sum(),
+            "external": sim.state.w_ext.to_numpy().sum()}
+    assert t["broken_bonds"] == int((~sim.bond_states()["bond_alive"]).sum()) > 0
+    assert min(want.values()) > 0  # every term is in play
+    for k, v in want.items():
+        assert t[k] == pytest.approx(v, rel=1e-12), k
+    assert {k: t[k] for k in sim.energies()} == sim.energies()  # the same launch's numbers
+    assert sim.broken_bonds() == t["broken_bonds"]
+
+
 @pytest.mark.parametrize("math_mode", ["fast", "exact"])
 def test_serial_batches_equal_parallel_launches(math_mode, request):
     """The serial batched stepping (small meshes) and the parallel launches (one a step:

@@ -257,3 +257,45 @@ def test_2d_meshes_keep_the_x_y_plane():
     pts, cells = _grid_mesh()
     probe = CrackTipProbe(pts, cells, [[0.01, 0.02]])
     assert probe.plane == (0, 1) and probe.cells_in is None
+
+
+def test_the_first_stretch_is_fitted_not_the_corner_cells_of_a_square_slit_end():
+    """The default measure: every cell that cracked within the radius until one at REACH x
+    radius did. At a square slit end the corners crack first (here four cells, 0.25-0.45 mm
+    off the tip line); the first 6 cells (``angle_first``, the old measure) are those and
+    two of the crack's, and their line is steep; the first stretch runs horizontally over
+    2.8 mm and its line is within a few degrees of it. A branch that breaks after the crack
+    has reached REACH x radius is not part of the first stretch."""
+    from ti_swdvib.probes import REACH
+    tip = np.zeros(2)
+    corners = np.array([[5e-5, 2.5e-4], [5e-5, -2.5e-4], [0.0, -4.5e-4], [1e-4, 4.5e-4]])
+    crack = _ray(tip, 0.0, 8, spacing=3.6e-4, start=2e-4)       # 0.2-2.72 mm ahead
+    branch = _ray(tip, -60.0, 4, start=8e-4)
+    cen = np.concatenate([corners, crack, branch])
+    steps = np.concatenate([[10, 10, 12, 12], 20 + 10 * np.arange(8), 200 + np.arange(4)])
+    r = initiation_angle(tip, cen, steps, direction=[1, 0], radius=3e-3)
+    assert REACH * 3e-3 <= crack[-1, 0] <= 3e-3 and crack[-2, 0] < REACH * 3e-3
+    assert r["cells"] == list(range(12))                          # corners + crack, no branch
+    assert abs(r["angle"]) < 3.0
+    assert abs(r["angle_first"]) > 45.0                           # the corner cells' line
+    assert r["angle_first"] == initiation_angle(tip, cen, steps, direction=[1, 0], radius=3e-3,
+                                                n_first=6)["angle"]
+    # a crack that has not yet run REACH x radius: every candidate so far
+    short = initiation_angle(tip, cen[:10], steps[:10], direction=[1, 0], radius=3e-3)
+    assert short["cells"] == list(range(10)) and abs(short["angle"]) < 5.0
+
+
+def test_rock_tension_dip_90_first_stretch_is_horizontal_where_the_first_cells_are_not():
+    """rock_tension at dip 90 on the report's 1.5 mm mesh (0.5 mm tip cells, 5,920 cells):
+    the crack leaves both ends of the slit horizontally, and its first stretch's line says
+    so (-5.8 deg, MTS 0); the first six cells to crack are the square ends' corner pairs,
+    and their line stands almost upright (-88.4 deg: the measure before stop 13). Pinned,
+    with the run's peak (docs/accuracy_report.md, rock_tension cell dip 90 h 1.5)."""
+    from ti_swdvib.runner import load_scene
+    run = load_scene("rock_tension", quiet=True, dip=90.0, h=1.5e-3, h_tip=5e-4, drop=0.5)
+    probe = CrackTipProbe.for_run(run).attach(run)
+    run.run(progress=False)
+    assert run.summary()["peak_stress"] == pytest.approx(1.686572e6, rel=1e-6)
+    assert probe.angles() == pytest.approx([-5.807, -5.807], abs=0.01)
+    assert probe.angles("angle_first") == pytest.approx([-88.447, -88.447], abs=0.01)
+    assert all(abs(a - mts_angle(90.0)["horizontal"]) < 10.0 for a in probe.angles())

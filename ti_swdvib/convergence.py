@@ -11,8 +11,8 @@ For each regularization ("cell", the default, and "paper", Eq. 7 per bond as pri
   dissipated energy / (G_F x ligament) at the first drop of the load to 2 % of the peak;
 - the same beams (regularization "cell", h_tip 0.6 ... 0.15 mm) run on to separation: the
   dissipated energy over G_F x ligament once the crack has crossed the ligament;
-- the crack initiation angles at dips 30-90 on a fine tip mesh (h 2 mm, h_tip 0.35 mm)
-  against LEFM's maximum tangential stress kink (regularization "cell");
+- the crack initiation angles at dips 30-90 on the h sequences' levels from h 3 mm / h_tip
+  1 mm to 1 / 0.35 mm against LEFM's maximum tangential stress kink (regularization "cell");
 - the 3D bulk strength (uniaxial_tension on a 20 x 40 x 20 mm prism of tetrahedra) over
   h = 6 ... 2.5 mm, against the material's 3D strength;
 and, for the default regularization at the default mesh, the loading rate, time step and
@@ -55,11 +55,14 @@ SEPARATION_STRAIN = 2.5e-3
 BEND_DROP = 0.02
 #: the quick grid's bending beams: coarser far field, faster loading
 BEND_QUICK = dict(h=8e-3, strain_rate=0.6)
-#: dips [deg] and (h, h_tip) [m] of the initiation-angle rows: a tip mesh fine enough that the
-#: first cracked cells resolve the slit's 0.5 mm end (at h_tip 1 mm a 3-cell fit resolves
-#: only ~10 deg)
+#: dips [deg] and (h, h_tip) [m] of the initiation-angle rows: the levels of the h
+#: sequences from 3 mm down (the crack's first stretch is a few cells long at h_tip 1 mm,
+#: ~7 at 0.35 mm, which resolves the slit's 0.5 mm end), so the angles have a refinement
+#: sequence of their own
 INIT_DIPS = (30.0, 45.0, 60.0, 75.0, 90.0)
-INIT_LEVEL = (2e-3, 3.5e-4)
+INIT_LEVELS = ((3e-3, 1e-3), (2e-3, 7e-4), (1.5e-3, 5e-4), (1e-3, 3.5e-4))
+#: an initiation angle within this of the MTS kink [deg] (the issue's target)
+INIT_TOLERANCE = 10.0
 QUICK_LEVELS = ((8e-3, 3e-3), (6e-3, 2e-3), (4e-3, 1.5e-3))
 REGULARIZATIONS = ("cell", "paper")
 #: the parts of the bench: rock_tension's refinement sequences, the bulk strength, bending,
@@ -107,11 +110,14 @@ UNRECORDED = "not recorded (an earlier run)"
 
 
 def _angles(run):
-    """Initiation and path angles [deg from horizontal] at the two tips (NaN: none)."""
+    """Initiation angles (the crack's first stretch; the first N_FIRST cells) and path
+    angles [deg from horizontal] at the two tips (NaN: none)."""
     pr = run.crack_probe
     init = list(pr.angles()) + [math.nan] * 2
+    first = list(pr.angles("angle_first")) + [math.nan] * 2
     path = [r["angle"] for r in pr.path_angles(run.sim.damage())] + [math.nan] * 2
-    return dict(init_tip1=init[0], init_tip2=init[1], path_tip1=path[0], path_tip2=path[1])
+    return dict(init_tip1=init[0], init_tip2=init[1], init_first_tip1=first[0],
+                init_first_tip2=first[1], path_tip1=path[0], path_tip2=path[1])
 
 
 def _rock_row(reg, dip, h, h_tip, sequence, extra=None, precision="f64", dt_safety=None):
@@ -330,7 +336,7 @@ def accuracy(out: str, quick: bool = False, progress: bool = True,
     if "cell" in regs:
         plan += [("separation", t) for t in (SEPARATION_QUICK if quick else SEPARATION_TIPS)]
     if not quick and "cell" in regs:
-        plan += [("rock", "cell", dip, *INIT_LEVEL, "dip") for dip in INIT_DIPS]
+        plan += [("rock", "cell", dip, h, t, "dip") for h, t in INIT_LEVELS for dip in INIT_DIPS]
         d = levels[2]
         plan += [("knob", "cell", 90.0, d, dict(strain_rate=r), "f64", None, f"rate {r}")
                  for r in (0.4, 0.05)]
@@ -393,8 +399,9 @@ def _save_partial(path, plan, quick, rows):
 
 
 def _partial_rows(path, plan, quick) -> list[dict]:
-    """The rows of an interrupted run with the same plan (its first rows, in order);
-    none if there is no such file or it was for another plan."""
+    """The rows of an interrupted run whose plan entries are this plan's (its first rows,
+    in order, as far as the two plans agree: a plan changed at its end keeps the rows
+    before the change); none if there is no such file or it was for another grid."""
     import json
 
     if not os.path.isfile(path):
@@ -405,10 +412,13 @@ def _partial_rows(path, plan, quick) -> list[dict]:
     except (OSError, ValueError):
         return []
     names = [repr(p) for p in plan]
-    rows = saved.get("rows", [])
-    if saved.get("quick") != quick or saved.get("plan") != names or len(rows) > len(plan):
+    rows, before = saved.get("rows", []), saved.get("plan") or []
+    if saved.get("quick") != quick or not isinstance(rows, list):
         return []
-    return rows
+    k = 0
+    while k < min(len(rows), len(names), len(before)) and before[k] == names[k]:
+        k += 1
+    return rows[:k]
 
 
 def _typed(v):
@@ -506,8 +516,60 @@ def _machines(rows) -> str:
         f"{m} ({n} rows)" for m, n in counts.items())
 
 
-def _report(rows, seqs, quick):
+def off_mts(r, keys=("init_tip1", "init_tip2")) -> list:
+    """A dip row's two initiation angles' distances [deg] from the MTS kink (NaN: none)."""
     from .probes import _orientation, mts_angle
+    mts = mts_angle(r["dip"])["horizontal"]
+    return [abs(_orientation(r[k] - mts)) if math.isfinite(r.get(k, math.nan)) else math.nan
+            for k in keys]
+
+
+def _init_report(init) -> list:
+    """The report's section on the initiation angles: a row per dip and level, the tips
+    within INIT_TOLERANCE of MTS per level, and how far the two finest levels agree."""
+    from .probes import N_FIRST, REACH, _orientation, mts_angle
+    lv = sorted({(r["h"], r["h_tip"]) for r in init}, reverse=True)
+    L = ["", "## Crack initiation angles against LEFM (regularization cell)", "",
+         "Initiation angle: the total-least-squares line through the cells that cracked "
+         "within r = max(3 mm, 4 h_tip) of each tip, ahead of it, until the first one "
+         f"{REACH:g} r from the tip did (the crack's first stretch; ti_swdvib.probes). First "
+         f"cells: the line through the first {N_FIRST} cells to crack there, the measure of "
+         "the stops before 13 (at a square slit end on a fine tip mesh it fits the pair of "
+         "corner cells that crack first). MTS: the maximum tangential stress kink of a sharp "
+         "crack, as an orientation from the horizontal.", "",
+         "| dip [deg] | MTS [deg] | h / h_tip [mm] | initiation, tips [deg] | off MTS [deg] | "
+         "first cells, tips [deg] | off MTS [deg] | path angle, tips [deg] | peak [MPa] | "
+         "wall [s] |", "|" + "---|" * 10]
+    for r in sorted(init, key=lambda r: (r["dip"], -r["h"], -r["h_tip"])):
+        mts = mts_angle(r["dip"])["horizontal"]
+        o, of = off_mts(r), off_mts(r, ("init_first_tip1", "init_first_tip2"))
+        L.append(f"| {r['dip']:.0f} | {mts:.1f} | {r['h'] * 1e3:.1f} / {r['h_tip'] * 1e3:.2f} | "
+                 f"{_f(r['init_tip1'], '.1f')} / {_f(r['init_tip2'], '.1f')} | "
+                 f"{_f(o[0], '.1f')} / {_f(o[1], '.1f')} | "
+                 f"{_f(r.get('init_first_tip1'), '.1f')} / {_f(r.get('init_first_tip2'), '.1f')} | "
+                 f"{_f(of[0], '.1f')} / {_f(of[1], '.1f')} | "
+                 f"{_f(r['path_tip1'], '.1f')} / {_f(r['path_tip2'], '.1f')} | "
+                 f"{r['peak'] / 1e6:.4f} | {r['wall_s']:.1f} |")
+    L += ["", f"Tips within {INIT_TOLERANCE:g} deg of MTS, per level (initiation; first cells):", ""]
+    for h, t in lv:
+        at = [r for r in init if (r["h"], r["h_tip"]) == (h, t)]
+        n = sum(v <= INIT_TOLERANCE for r in at for v in off_mts(r))
+        nf = sum(v <= INIT_TOLERANCE for r in at
+                 for v in off_mts(r, ("init_first_tip1", "init_first_tip2")))
+        L.append(f"- h {h * 1e3:g} / h_tip {t * 1e3:g} mm: {n} of {2 * len(at)}; {nf} of {2 * len(at)}")
+    if len(lv) >= 2:
+        fine = {r["dip"]: r for r in init if (r["h"], r["h_tip"]) == lv[-1]}
+        prev = {r["dip"]: r for r in init if (r["h"], r["h_tip"]) == lv[-2]}
+        d = [abs(_orientation(fine[k][c] - prev[k][c])) for k in sorted(set(fine) & set(prev))
+             for c in ("init_tip1", "init_tip2")
+             if math.isfinite(fine[k][c]) and math.isfinite(prev[k][c])]
+        if d:
+            L.append(f"- the two finest levels' initiation angles differ by {np.median(d):.1f} deg "
+                     f"(median of the tips), {max(d):.1f} at most")
+    return L
+
+
+def _report(rows, seqs, quick):
 
     L = ["# What accuracy costs: refinement sequences", "",
          f"Machine: {platform.platform()}, {_machine()}"
@@ -540,21 +602,7 @@ def _report(rows, seqs, quick):
                  f"{r['energy_balance_error']:.1e} | {r['cells']} | {r['wall_s']:.1f} |")
     init = [r for r in rows if r["case"] == "rock_tension" and r["sequence"] == "dip"]
     if init:
-        L += ["", f"## Crack initiation angles against LEFM (h {init[0]['h'] * 1e3:.1f} mm, h_tip "
-              f"{init[0]['h_tip'] * 1e3:.2f} mm, regularization {init[0]['regularization']})", "",
-              "Initiation angle: the line through the first 6 cells that cracked within "
-              "max(3 mm, 4 h_tip) of each tip (ti_swdvib.probes); MTS: the maximum tangential "
-              "stress kink of a sharp crack, as an orientation from the horizontal.", "",
-              "| dip [deg] | MTS [deg] | initiation, tips [deg] | off MTS, tips [deg] | "
-              "path angle, tips [deg] | peak [MPa] | wall [s] |", "|" + "---|" * 7]
-        for r in sorted(init, key=lambda r: r["dip"]):
-            mts = mts_angle(r["dip"])["horizontal"]
-            off = [abs(_orientation(r[k] - mts)) if math.isfinite(r[k]) else math.nan
-                   for k in ("init_tip1", "init_tip2")]
-            L.append(f"| {r['dip']:.0f} | {mts:.1f} | {_f(r['init_tip1'], '.1f')} / "
-                     f"{_f(r['init_tip2'], '.1f')} | {_f(off[0], '.1f')} / {_f(off[1], '.1f')} | "
-                     f"{_f(r['path_tip1'], '.1f')} / {_f(r['path_tip2'], '.1f')} | "
-                     f"{r['peak'] / 1e6:.4f} | {r['wall_s']:.1f} |")
+        L += _init_report(init)
     L += ["", "(knob rows: error against the default mesh's run of the h sequence.)", "",
           "## Bulk strength (uniaxial_tension, rock_tension material, no crack)", "",
           "| regularization | h [mm] | peak [MPa] | peak / f_t | strain at peak | cells | "

@@ -15,6 +15,8 @@ from .state import FieldSet, bind_fields, FREE, MAX_GROUPS
 
 #: steps one launch of the serial stepping kernel may take (the path buffer's rows)
 BATCH = 1024
+#: the entries of ``Verlet.totals`` (what a history row samples), in its order
+TOTALS = ("stored", "plastic", "fracture", "kinetic", "damping", "external", "broken_bonds")
 
 
 @ti.data_oriented
@@ -34,8 +36,9 @@ class Verlet:
         self.damping = bool(damping)
         self.real = real
         # load path values of the prescribed groups at t_{n+1} of each step of a batch
-        self.buffers = FieldSet({"table": (BATCH, MAX_GROUPS)})
+        self.buffers = FieldSet({"table": (BATCH, MAX_GROUPS), "totals": len(TOTALS)})
         self.path_buf = self.buffers.add("path_buf", ti.f64, "table")
+        self.tot = self.buffers.add("tot", ti.f64, "totals")
         self.buffers.finalize()
 
     @ti.func
@@ -110,6 +113,42 @@ class Verlet:
             else:
                 for i in range(self.n_nodes[0]):
                     self.forces.gather_node(i, dt, False)
+
+    @ti.kernel
+    def totals(self, dt: ti.f64, c: ti.f64):
+        """The sums a history row samples, into ``tot`` (in the order of TOTALS): the cells'
+        stored energy, plastic and fracture dissipation [J], the kinetic energy of the free
+        components at t_n [J] (1/2 m v_{n-1/2} . v_{n+1/2}, as the leapfrog conserves it),
+        the damping and external work [J], and the broken bonds (each cell owns its bonds).
+        One launch instead of a cell-energy pass and six copies to numpy; every sum is a
+        serial loop in index order, so the same state gives the same bits."""
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            cells = ti.Vector.zero(ti.f64, 3)
+            broken = 0
+            for cell in range(self.n_cells[0]):
+                cells += self.forces.cell_energy_of(cell)
+                alive = self.alive[cell]
+                for e in ti.static(range(self.NB)):
+                    if (alive >> e) & 1 == 0:
+                        broken += 1
+            kinetic, damp, ext = ti.f64(0.0), ti.f64(0.0), ti.f64(0.0)
+            for i in range(self.n_nodes[0]):
+                m = ti.cast(self.mass[i], ti.f64)
+                for d in ti.static(range(self.dim)):
+                    if self.bc_kind[i][d] == FREE:
+                        vm = ti.cast(self.v[i][d], ti.f64)
+                        a = ti.cast(self.f[i][d], ti.f64) / m
+                        vp = (vm * (1.0 - 0.5 * c * dt) + dt * a) / (1.0 + 0.5 * c * dt)
+                        kinetic += 0.5 * m * vm * vp
+                damp += self.w_damp[i]
+                ext += self.w_ext[i]
+            for j in ti.static(range(3)):
+                self.tot[j] = cells[j]
+            self.tot[3] = kinetic
+            self.tot[4] = damp
+            self.tot[5] = ext
+            self.tot[6] = ti.cast(broken, ti.f64)
 
     @ti.func
     def _finite(self, x):

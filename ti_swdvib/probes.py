@@ -25,13 +25,22 @@ Crack initiation angle (:func:`initiation_angle`), for each pre-crack tip T (``m
        pre-crack points at that tip), s = (c - T) . d must be >= -``behind``
        (default: the slit width, so the cells on the slit flanks right at a square end
        still count, but the flanks further back do not);
-    2. the first ``n_first`` of them in the order they broke (ties: nearer to T first);
+    2. the cells of the crack's first stretch: every candidate that broke no later than the
+       first one at ``reach`` x ``radius`` or further from T (the crack has then run most
+       of the radius; all candidates if none got there). With ``n_first`` given instead:
+       the first ``n_first`` candidates in the order they broke (ties: nearer to T first);
     3. the orientation of the total-least-squares line through their centroids (the
        principal axis of sum (c - cbar)(c - cbar)^T); with fewer than 3 cells, the line
        through T and them instead;
     4. reported in degrees from the horizontal (+x axis, counter-clockwise positive),
        as a line orientation in (-90, 90]: 0 = a horizontal crack, +45 = rising to the
        right, 90 = vertical. NaN when no cell broke within the radius.
+    Why the first stretch and not the first few cells: at a square slit end both corners
+    crack first, half a slit width above and below the tip point, and on a fine tip mesh
+    the first 6 cells span little more than that pair; their line then says more about
+    the slit's end than about the crack (rock_tension dip 90, h_tip 0.35 mm: -72 deg from
+    the first 6 cells for a crack that runs horizontally over its first 3 mm). The
+    first-``N_FIRST`` line is still reported (``angle_first``).
     The tip only selects the cells: the line is not forced through it, because a slit of
     finite width with a square end starts cracking at one of its corners, half a slit
     width w off the tip point, and a line pinned to the tip would tilt by roughly
@@ -58,6 +67,10 @@ __all__ = ["CrackTipProbe", "initiation_angle", "path_angle", "line_orientation"
 #: damage from which a cell of regularization "cell" counts as cracked (its softening has
 #: taken half its stiffness in tension)
 CRACKED = 0.5
+#: the crack's first stretch ends when a cell this fraction of the radius from the tip breaks
+REACH = 0.8
+#: the cells of the first-cells line that is reported beside the first stretch's
+N_FIRST = 6
 
 
 # ------------------------------------------------------------------ geometry
@@ -110,7 +123,7 @@ def _orientation(deg: float) -> float:
 
 
 def initiation_angle(tip, centroids, first_broken, *, direction=None, radius=3e-3,
-                     n_first=6, behind=5e-4) -> dict:
+                     n_first=None, reach=REACH, behind=5e-4) -> dict:
     """The crack initiation angle at one tip (see the module docstring).
 
     tip           (2,) [m]
@@ -118,12 +131,15 @@ def initiation_angle(tip, centroids, first_broken, *, direction=None, radius=3e-
     first_broken  (m,) step at which each cell first broke, < 0: never
     direction     (2,) the way the pre-crack points at this tip (None: no cell is behind)
     radius        [m] only cells within this distance of the tip
-    n_first       how many of the first broken cells to fit
+    n_first       None: fit the crack's first stretch (the cells that broke until one
+                  ``reach`` x radius from the tip did); k: fit the first k cells to break
+    reach         the first stretch's end, as a fraction of ``radius``
     behind        [m] cells with (c - tip) . direction < -behind are behind the tip: left out
 
-    Returns {angle [deg from +x, (-90, 90]] or NaN, angle_through_tip (the least-squares
-    line pinned to the tip), cells (indices used, in break order),
-    steps (their break steps), n_candidates, first_step (or -1)}.
+    Returns {angle [deg from +x, (-90, 90]] or NaN, angle_first (the line through the first
+    N_FIRST cells, or n_first), angle_through_tip (the least-squares line of the cells used
+    pinned to the tip), cells (indices used, in break order), steps (their break steps),
+    n_candidates, first_step (or -1)}.
     """
     tip = np.asarray(tip, float).reshape(2)
     cen = np.asarray(centroids, float).reshape(-1, 2)
@@ -138,14 +154,24 @@ def initiation_angle(tip, centroids, first_broken, *, direction=None, radius=3e-
             ok &= rel @ (d / n) >= -behind
     idx = np.flatnonzero(ok)
     order = idx[np.lexsort((dist[idx], fb[idx]))]  # by break step, then nearer first
-    used = order[:max(int(n_first), 1)]
-    through_tip = line_orientation(rel[used]) if len(used) else math.nan
-    if len(used) >= 3:
-        angle = line_orientation(rel[used] - rel[used].mean(axis=0))
+
+    def fit(used):
+        if len(used) >= 3:
+            return line_orientation(rel[used] - rel[used].mean(axis=0))
+        return line_orientation(rel[used]) if len(used) else math.nan
+
+    first = order[:max(int(n_first if n_first is not None else N_FIRST), 1)]
+    if n_first is not None:
+        used = first
     else:
+        far = order[dist[order] >= float(reach) * radius]
+        used = order[fb[order] <= fb[far[0]]] if len(far) else order
+    angle = fit(used)
+    through_tip = line_orientation(rel[used]) if len(used) else math.nan
+    if len(used) < 3:
         angle = through_tip
-    return {"angle": angle, "angle_through_tip": through_tip, "cells": used.tolist(),
-            "steps": fb[used].astype(int).tolist(),
+    return {"angle": angle, "angle_first": fit(first), "angle_through_tip": through_tip,
+            "cells": used.tolist(), "steps": fb[used].astype(int).tolist(),
             "n_candidates": int(len(idx)), "first_step": int(fb[used[0]]) if len(used) else -1}
 
 
@@ -210,11 +236,12 @@ class CrackTipProbe:
     center          pre-crack centre [m] (the direction to each tip tells ahead from behind);
                     None: no cell is left out as behind a tip
     radius          [m] or None (per tip: max(3 mm, 4 x the local cell size))
-    n_first, behind  see :func:`initiation_angle` (behind default: the slit width, else 0.5 mm)
+    n_first, reach, behind  see :func:`initiation_angle` (behind default: the slit width,
+                    else 0.5 mm)
     """
 
-    def __init__(self, points, cells, tips, center=None, radius=None, n_first=6, behind=None,
-                 crack_width=None, plane=(0, 1), cells_in=None):
+    def __init__(self, points, cells, tips, center=None, radius=None, n_first=None, behind=None,
+                 crack_width=None, plane=(0, 1), cells_in=None, reach=REACH):
         self.plane = tuple(int(a) for a in plane)
         self.points = np.asarray(points, float)
         self.cells = np.asarray(cells, np.int64)
@@ -223,7 +250,8 @@ class CrackTipProbe:
         self.centroids = cell_centroids(self.points, self.cells, self.plane)
         # the cells the probe watches (all by default): a 3D flaw's mid-plane slice
         self.cells_in = None if cells_in is None else np.asarray(cells_in, bool).reshape(-1)
-        self.n_first = int(n_first)
+        self.n_first = None if n_first is None else int(n_first)
+        self.reach = float(reach)
         self.behind = float(behind) if behind is not None else \
             float(crack_width) if crack_width else 5e-4
         if radius is None:
@@ -361,16 +389,17 @@ class CrackTipProbe:
         for k, (t, d) in enumerate(zip(self.tips, self.directions())):
             r = initiation_angle(t, self.centroids, self.first_broken, direction=d,
                                  radius=self.radius[k], n_first=self.n_first,
-                                 behind=self.behind if d is not None else 0.0)
+                                 reach=self.reach, behind=self.behind if d is not None else 0.0)
             r.update({"tip": t.tolist(), "direction": None if d is None else d.tolist(),
-                      "radius": self.radius[k], "n_first": self.n_first,
+                      "radius": self.radius[k], "n_first": self.n_first, "reach": self.reach,
                       "centroids": self.centroids[r["cells"]].tolist()})
             out.append(r)
         return out
 
-    def angles(self) -> list[float]:
-        """Initiation angle [deg from +x, (-90, 90]] at each tip, NaN where nothing broke."""
-        return [r["angle"] for r in self.tip_results()]
+    def angles(self, key: str = "angle") -> list[float]:
+        """Initiation angle [deg from +x, (-90, 90]] at each tip, NaN where nothing broke
+        (``key`` "angle_first": the line through the first N_FIRST cells instead)."""
+        return [r[key] for r in self.tip_results()]
 
     def path_angles(self, damage, min_damage: float = CRACKED) -> list[dict]:
         """Per tip, ``path_angle`` of the cells with ``damage`` (m,) >= ``min_damage`` now
@@ -385,9 +414,11 @@ class CrackTipProbe:
 
     def result(self) -> dict:
         return {"definition": "orientation [deg, (-90, 90], from +x, counter-clockwise] of the "
-                              "total-least-squares line through the centroids of the first "
-                              "n_first cells to break within radius of the tip, not behind it "
-                              "(through the tip too with fewer than 3 cells)",
+                              "total-least-squares line through the centroids of the cells "
+                              "within radius of the tip, not behind it, that broke until one "
+                              "reach x radius from the tip did (the first n_first to break "
+                              "where n_first is set; through the tip too with fewer than 3 "
+                              "cells); angle_first: the first N_FIRST cells' line",
                 "samples": self.samples, "last_step": self.last_step,
                 "broken_cells": int((self.first_broken >= 0).sum()),
                 "center": None if self.center is None else self.center.tolist(),

@@ -156,8 +156,9 @@ class SceneRun:
         sim = self.sim
         row = {"step": sim.n_steps, "time": sim.time}
         row.update(self.scene.measure(sim, self.groups))
-        row.update(sim.energies())
-        row["broken_bonds"] = sim.broken_bonds() if sim.effects.fracture else 0
+        row.update(sim.history_totals())
+        if not sim.effects.fracture:
+            row["broken_bonds"] = 0
         self._rows.append(row)
         v = row.get(self.scene.peak, np.nan)
         if np.isfinite(v) and v > self._peak["value"]:

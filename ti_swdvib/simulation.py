@@ -443,47 +443,45 @@ class Simulation:
     def _npreal(self):
         return np.float32 if self.precision == "f32" else np.float64
 
-    def _kinetic(self) -> float:
-        """Kinetic energy at t_n of the free components [J], as the leapfrog conserves it:
-        1/2 m v_{n-1/2} . v_{n+1/2} (exactly conserved with the potential energy for a
-        linear lattice, where 1/2 m v_n^2 would oscillate by O((omega dt)^2))."""
-        vm = self.state.v.to_numpy().astype(np.float64)
-        a = self.state.f.to_numpy().astype(np.float64) / self.cal.node_mass[:, None]
-        c, dt = self.damping, self.dt
-        vp = (vm * (1.0 - 0.5 * c * dt) + dt * a) / (1.0 + 0.5 * c * dt)
-        free = self._bc_kind == 0
-        return float(0.5 * (self.cal.node_mass[:, None] * np.where(free, vm * vp, 0.0)).sum())
+    def _totals(self) -> dict:
+        """Verlet.totals of the current state: {name of integrator.TOTALS: value} [J; the
+        broken bonds a count]."""
+        from .integrator import TOTALS
+        runtime.check(self.epoch)
+        self.integrator.totals(self.dt, self.damping)
+        return dict(zip(TOTALS, self.integrator.tot.to_numpy().tolist()))
 
     def _state_energy(self) -> float:
         """Kinetic + stored energy now [J]."""
-        return self._kinetic() + float(self._cell_energy_totals()[0])
-
-    def _cell_energy_totals(self):
-        self.forces.cell_energies()
-        e = self.state.cell_energy.to_numpy()
-        return e[:, 0].sum(), e[:, 1].sum(), e[:, 2].sum()
+        t = self._totals()
+        return t["kinetic"] + t["stored"]
 
     def energies(self) -> dict:
         """Energies [J]: kinetic, stored (elastic), plastic and fracture dissipation, damping
         work, external work, and the balance error (W_ext + E_0 - all the others) relative
         to the largest of |W_ext| + E_0 and stored + kinetic + dissipated seen so far."""
-        runtime.check(self.epoch)
-        stored, plastic, fracture = self._cell_energy_totals()
-        kinetic = self._kinetic()
-        damping = float(self.state.w_damp.to_numpy().sum())
-        external = float(self.state.w_ext.to_numpy().sum())
-        out = kinetic + stored + plastic + fracture + damping
+        return self._energies(self._totals())
+
+    def history_totals(self) -> dict:
+        """``energies()`` and ``broken_bonds`` (int) of the current state, from one launch
+        (Verlet.totals): what a history row samples."""
+        t = self._totals()
+        return {**self._energies(t), "broken_bonds": int(t["broken_bonds"])}
+
+    def _energies(self, t) -> dict:
+        kinetic, stored = t["kinetic"], t["stored"]
+        out = kinetic + stored + t["plastic"] + t["fracture"] + t["damping"]
         e0 = self._initial_energy if self._initial_energy is not None else kinetic + stored
-        inp = external + e0
+        inp = t["external"] + e0
         # relative to the largest energy the run has held so far; energies below a
         # billionth of the body's elastic energy at the yield strain are round-off
         m = self.material
         floor = 1e-9 * 0.5 * m.E * min(m.eps_y, 1.0) ** 2 * self.cal.area.sum() * m.thickness
-        self._energy_scale = max(self._energy_scale, abs(external) + abs(e0),
+        self._energy_scale = max(self._energy_scale, abs(t["external"]) + abs(e0),
                                  out, floor)
         scale = self._energy_scale
-        return {"kinetic": kinetic, "stored": float(stored), "plastic": float(plastic),
-                "fracture": float(fracture), "damping": damping, "external": external,
+        return {"kinetic": kinetic, "stored": stored, "plastic": t["plastic"],
+                "fracture": t["fracture"], "damping": t["damping"], "external": t["external"],
                 "balance_error": (inp - out) / scale}
 
     def bond_states(self) -> dict:

@@ -653,46 +653,51 @@ class ForcePass:
     def cell_energies(self):
         """Per cell: stored energy, plastic and fracture dissipation [J] (f64)."""
         for c in range(self.n_cells[0]):
-            x, l, eps, dth, Xr, ur, nrm = self._kinematics(c, self.cell_nodes[c], False)
-            l0, k = self.l0[c], self.k[c]
-            ef, ep = self._bond_state(c)
-            alive = self.alive[c]
-            Gi = self._reference_inverse(Xr)
-            if ti.static(self.cell_flow and self.angles):
-                dth = dth - self._plastic_parts(Xr, self._tensor(Xr, Gi, ep))
-            om = ti.f64(1.0)
-            failed = False
+            self.cell_energy[c] = self.cell_energy_of(c)
+
+    @ti.func
+    def cell_energy_of(self, c):
+        """Cell c's stored energy, plastic and fracture dissipation [J] (f64 3-vector)."""
+        x, l, eps, dth, Xr, ur, nrm = self._kinematics(c, self.cell_nodes[c], False)
+        l0, k = self.l0[c], self.k[c]
+        ef, ep = self._bond_state(c)
+        alive = self.alive[c]
+        Gi = self._reference_inverse(Xr)
+        if ti.static(self.cell_flow and self.angles):
+            dth = dth - self._plastic_parts(Xr, self._tensor(Xr, Gi, ep))
+        om = ti.f64(1.0)
+        failed = False
+        if ti.static(self.cell_softening):
+            o, o_old, kap, grew, alive, k_, n_, E_ = self._softening(c, alive, Xr, ur, Gi,
+                                                                     False, False)
+            om = ti.cast(o, ti.f64)
+            failed = (alive & ti.static((1 << self.NB) - 1)) == 0
+        stored = ti.f64(0.0)
+        plastic = ti.f64(0.0)
+        frac = self.released[c]
+        for e in ti.static(range(self.NB)):
+            al = (alive >> e) & 1 == 1
+            kl2 = ti.cast(k[e] * l0[e] * l0[e], ti.f64)
+            el = ti.cast(eps[e] - ep[e], ti.f64)
             if ti.static(self.cell_softening):
-                o, o_old, kap, grew, alive, k_, n_, E_ = self._softening(c, alive, Xr, ur, Gi,
-                                                                         False, False)
-                om = ti.cast(o, ti.f64)
-                failed = (alive & ti.static((1 << self.NB) - 1)) == 0
-            stored = ti.f64(0.0)
-            plastic = ti.f64(0.0)
-            frac = self.released[c]
-            for e in ti.static(range(self.NB)):
-                al = (alive >> e) & 1 == 1
-                kl2 = ti.cast(k[e] * l0[e] * l0[e], ti.f64)
-                el = ti.cast(eps[e] - ep[e], ti.f64)
-                if ti.static(self.cell_softening):
-                    c_, C = closure(el, ti.cast(self._c("delta"), ti.f64))
-                    if failed:
-                        stored += kl2 * C
-                    elif al:
-                        stored += kl2 * (om * 0.5 * el * el + (1.0 - om) * C)
+                c_, C = closure(el, ti.cast(self._c("delta"), ti.f64))
+                if failed:
+                    stored += kl2 * C
                 elif al:
-                    stored += 0.5 * kl2 * el * el
-                if ti.static((self.plasticity or self.fracture) and not self.cell_flow):
-                    p, fr = bond_dissipation(ep[e], al, ef[e], self._c("eps_y"), self._c("eps_b"),
-                                             self._c("alpha"), self.bond_softening)
-                    plastic += kl2 * ti.cast(p, ti.f64)
-                    frac += kl2 * ti.cast(fr, ti.f64)
-            if ti.static(self.cell_flow):
-                plastic = self.w_plastic[c]
-            if ti.static(self.angles):
-                lam = self.lam[c]
-                for ci in ti.static(range(self.NC)):
-                    if alive & ti.static(1 << (self.NB + ci)) != 0:
-                        d = ti.cast(dth[ci], ti.f64)
-                        stored += om * 0.5 * ti.cast(self._corner_stiffness(lam, ci), ti.f64) * d * d
-            self.cell_energy[c] = ti.Vector([stored, plastic, frac])
+                    stored += kl2 * (om * 0.5 * el * el + (1.0 - om) * C)
+            elif al:
+                stored += 0.5 * kl2 * el * el
+            if ti.static((self.plasticity or self.fracture) and not self.cell_flow):
+                p, fr = bond_dissipation(ep[e], al, ef[e], self._c("eps_y"), self._c("eps_b"),
+                                         self._c("alpha"), self.bond_softening)
+                plastic += kl2 * ti.cast(p, ti.f64)
+                frac += kl2 * ti.cast(fr, ti.f64)
+        if ti.static(self.cell_flow):
+            plastic = self.w_plastic[c]
+        if ti.static(self.angles):
+            lam = self.lam[c]
+            for ci in ti.static(range(self.NC)):
+                if alive & ti.static(1 << (self.NB + ci)) != 0:
+                    d = ti.cast(dth[ci], ti.f64)
+                    stored += om * 0.5 * ti.cast(self._corner_stiffness(lam, ci), ti.f64) * d * d
+        return ti.Vector([stored, plastic, frac])
