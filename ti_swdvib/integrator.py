@@ -124,14 +124,19 @@ class Verlet:
         serial loop in index order, so the same state gives the same bits."""
         ti.loop_config(serialize=True)
         for _ in range(1):
-            cells = ti.Vector.zero(ti.f64, 3)
+            stored, plastic, frac = ti.f64(0.0), ti.f64(0.0), ti.f64(0.0)
             broken = 0
             for cell in range(self.n_cells[0]):
-                cells += self.forces.cell_energy_of(cell)
-                alive = self.alive[cell]
-                for e in ti.static(range(self.NB)):
-                    if (alive >> e) & 1 == 0:
-                        broken += 1
+                w = self.forces.cell_energy_of(cell)
+                stored += w[0]
+                plastic += w[1]
+                frac += w[2]
+                # the bits of the broken bonds counted one by one in a loop: a test of each
+                # bit unrolled over the bonds meets the same LLVM failure in 3D
+                dead = ~self.alive[cell] & ti.static((1 << self.NB) - 1)
+                while dead != 0:
+                    broken += dead & 1
+                    dead >>= 1
             kinetic, damp, ext = ti.f64(0.0), ti.f64(0.0), ti.f64(0.0)
             for i in range(self.n_nodes[0]):
                 m = ti.cast(self.mass[i], ti.f64)
@@ -143,8 +148,9 @@ class Verlet:
                         kinetic += 0.5 * m * vm * vp
                 damp += self.w_damp[i]
                 ext += self.w_ext[i]
-            for j in ti.static(range(3)):
-                self.tot[j] = cells[j]
+            self.tot[0] = stored
+            self.tot[1] = plastic
+            self.tot[2] = frac
             self.tot[3] = kinetic
             self.tot[4] = damp
             self.tot[5] = ext
