@@ -570,7 +570,6 @@ def _init_report(init) -> list:
 
 
 def _report(rows, seqs, quick):
-
     L = ["# What accuracy costs: refinement sequences", "",
          f"Machine: {platform.platform()}, {_machine()}"
          f"{' (quick grid)' if quick else ''}{_machines(rows)}. f64 unless stated. Each sequence's reference is "

@@ -155,10 +155,10 @@ def initiation_angle(tip, centroids, first_broken, *, direction=None, radius=3e-
     idx = np.flatnonzero(ok)
     order = idx[np.lexsort((dist[idx], fb[idx]))]  # by break step, then nearer first
 
-    def fit(used):
+    def fit(used):  # through the tip with fewer than 3 cells (NaN with none)
         if len(used) >= 3:
             return line_orientation(rel[used] - rel[used].mean(axis=0))
-        return line_orientation(rel[used]) if len(used) else math.nan
+        return line_orientation(rel[used])
 
     first = order[:max(int(n_first if n_first is not None else N_FIRST), 1)]
     if n_first is not None:
@@ -166,11 +166,8 @@ def initiation_angle(tip, centroids, first_broken, *, direction=None, radius=3e-
     else:
         far = order[dist[order] >= float(reach) * radius]
         used = order[fb[order] <= fb[far[0]]] if len(far) else order
-    angle = fit(used)
-    through_tip = line_orientation(rel[used]) if len(used) else math.nan
-    if len(used) < 3:
-        angle = through_tip
-    return {"angle": angle, "angle_first": fit(first), "angle_through_tip": through_tip,
+    return {"angle": fit(used), "angle_first": fit(first),
+            "angle_through_tip": line_orientation(rel[used]),
             "cells": used.tolist(), "steps": fb[used].astype(int).tolist(),
             "n_candidates": int(len(idx)), "first_step": int(fb[used[0]]) if len(used) else -1}
 
