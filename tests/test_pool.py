@@ -97,6 +97,50 @@ def test_views_cut_fields_to_the_mesh():
         sim.state.u.from_numpy(np.zeros((31, 2)))
 
 
+def test_a_field_set_copies_any_of_its_fields_in_one_kernel_exactly():
+    """FieldSet.read / write: any subset of a set's fields (f64, f32, i32; scalars and
+    vectors, a tetrahedron's 36-entry onset) cut to a mesh's counts, through one kernel per
+    set and direction (a kernel per field cost a cache load each), bit for bit; the fields
+    not named keep their values, and a wrong shape names the field."""
+    import taichi as ti
+
+    from ti_swdvib import runtime
+    from ti_swdvib.state import FieldSet, FieldView
+
+    runtime.ensure("cpu", "f64")
+    fs = FieldSet({"node": 7, "cell": 5})
+    fs.add("a", ti.f64, "node", 2)
+    fs.add("b", ti.f32, "cell")
+    fs.add("c", ti.i32, "cell", 3)
+    fs.add("d", ti.f64, "cell", 36)
+    fs.finalize()
+    rng = np.random.default_rng(3)
+    want = {"a": rng.standard_normal((4, 2)), "b": rng.standard_normal(3).astype(np.float32),
+            "c": rng.integers(-2**31, 2**31 - 1, (3, 3), dtype=np.int64).astype(np.int32),
+            "d": rng.standard_normal((3, 36)) * 1e-300}
+    counts = {"node": 4, "cell": 3}
+    fs.write(want, counts)
+    got = fs.read(("a", "b", "c", "d"), counts)
+    for k, v in want.items():
+        assert got[k].dtype == v.dtype and got[k].shape == v.shape, k
+        assert np.array_equal(got[k], v), k
+    fs.write({"b": np.zeros(3, np.float32)}, counts)  # one field: the others keep theirs
+    again = fs.read(("a", "b", "c", "d"), counts)
+    assert not again["b"].any() and np.array_equal(again["c"], want["c"])
+    assert np.array_equal(again["d"], want["d"])
+    assert np.array_equal(fs.a.to_numpy()[:4], want["a"])  # the entries of the mesh only
+    assert not fs.a.to_numpy()[4:].any()
+    view = FieldView(fs.c, 3, fieldset=fs, name="c")
+    assert np.array_equal(view.to_numpy(), want["c"])
+    assert set(fs._copy_kernels) == {"read", "write"}  # one kernel each, for every copy
+    with pytest.raises(ValueError, match="c: expected an array of shape"):
+        fs.write({"c": np.zeros((3, 2), np.int32)}, counts)
+    lone = ti.field(ti.f32, 6)  # a field of no set (render, stress buffers)
+    FieldView(lone, 4).from_numpy(np.arange(4, dtype=np.float32))
+    assert np.array_equal(FieldView(lone, 4).to_numpy(), np.arange(4, dtype=np.float32))
+    fs.destroy()
+
+
 def test_taichi_errors_keep_their_source_hints():
     """runtime memoises Taichi's source lookups and source hints (materialising the
     passes is about a third faster); a kernel with an error still names its file and line

@@ -42,19 +42,26 @@ class Verlet:
         self.buffers.finalize()
 
     @ti.func
+    def next_velocity(self, v0, a, dt, c):
+        """v_{n+1/2} [m/s] of a free component from v_{n-1/2} = v0 and the acceleration a =
+        f_n / m (damped: mass-proportional c [1/s]); the one formula of the kick and of the
+        kinetic energy's v_{n+1/2} (totals)."""
+        v1 = v0 + dt * a
+        if ti.static(self.damping):
+            v1 = (v0 * (1.0 - 0.5 * c * dt) + dt * a) / (1.0 + 0.5 * c * dt)
+        return v1
+
+    @ti.func
     def kick_node(self, i, dt, c, s):
         """Advance node i's velocity to n+1/2 and displacement to n+1 with the force at n."""
         inv_m = self.inv_mass[i]
         for d in ti.static(range(self.dim)):
             if self.bc_kind[i][d] == FREE:
                 v0 = self.v[i][d]
-                v1 = v0
+                v1 = self.next_velocity(v0, self.f[i][d] * inv_m, dt, c)
                 if ti.static(self.damping):
-                    v1 = (v0 * (1.0 - 0.5 * c * dt) + dt * (self.f[i][d] * inv_m)) / (1.0 + 0.5 * c * dt)
                     vm = ti.cast(0.5 * (v0 + v1), ti.f64)
                     self.w_damp[i] += ti.cast(c * self.mass[i] * dt, ti.f64) * vm * vm
-                else:
-                    v1 = v0 + dt * (self.f[i][d] * inv_m)
                 self.v[i][d] = v1
                 self.u[i][d] += dt * v1
             else:
@@ -143,8 +150,7 @@ class Verlet:
                 for d in ti.static(range(self.dim)):
                     if self.bc_kind[i][d] == FREE:
                         vm = ti.cast(self.v[i][d], ti.f64)
-                        a = ti.cast(self.f[i][d], ti.f64) / m
-                        vp = (vm * (1.0 - 0.5 * c * dt) + dt * a) / (1.0 + 0.5 * c * dt)
+                        vp = self.next_velocity(vm, ti.cast(self.f[i][d], ti.f64) / m, dt, c)
                         kinetic += 0.5 * m * vm * vp
                 damp += self.w_damp[i]
                 ext += self.w_ext[i]

@@ -494,8 +494,9 @@ class Simulation:
                 "bond_alive": bits[:, :NB].astype(bool), "corner_alive": bits[:, NB:].astype(bool)}
 
     def broken_bonds(self) -> int:
-        """Number of broken bonds (each cell owns its bonds, so a mesh edge counts twice)."""
-        return int((~self.bond_states()["bond_alive"]).sum())
+        """Number of broken bonds (each cell owns its bonds, so a mesh edge counts twice):
+        Verlet.totals' count, the one a history row takes."""
+        return int(self._totals()["broken_bonds"])
 
     def softening(self) -> np.ndarray:
         """Per-cell softening damage D (m,) [-] of regularization "cell": 0 until the cell's

@@ -61,6 +61,52 @@ class FieldSet:
         self._tree = self._fb.finalize()
         self._fb = None
         self._fill_kernels = {}
+        self._copy_kernels = {}
+
+    def _copier(self, kind: str):
+        """(names, kernel): the set's one read or write kernel over its 1D fields, made
+        once (_set_copy_kernel)."""
+        k = self._copy_kernels.get(kind)
+        if k is None:
+            names = tuple(n for n, f in self.fields.items() if len(f.shape) == 1)
+            k = self._copy_kernels[kind] = (
+                names, _set_copy_kernel(kind, tuple(self.fields[n] for n in names)))
+        return k
+
+    def read(self, names, counts) -> dict:
+        """{name: the first counts[kind] entries of field ``name``} (numpy, the field's
+        dtype) for the 1D fields ``names``, in one launch."""
+        order, kernel = self._copier("read")
+        offs, rows, spans = _spans(order, self.fields, set(names),
+                                   {n: counts[self.sizes[n]] for n in names})
+        buf = np.empty(max(sum(r * w for _, r, w in spans.values()), 1), np.float64)
+        if spans:
+            kernel(buf, offs, rows)
+        out = {}
+        for n in names:
+            f = self.fields[n]
+            p, r, w = spans[n]
+            a = buf[p:p + r * w]
+            out[n] = (a.reshape(r, w) if hasattr(f, "n") else a).astype(_np_of(f.dtype))
+        return out
+
+    def write(self, arrays: dict, counts) -> None:
+        """Write each array of ``arrays`` (name -> (count, [width]) array) into the first
+        entries of its 1D field, in one launch (values go through float64, exact for the
+        fields' f32, f64 and i32)."""
+        order, kernel = self._copier("write")
+        for n, a in arrays.items():
+            f = self.fields[n]
+            want = (int(counts[self.sizes[n]]),) + ((f.n,) if hasattr(f, "n") else ())
+            if np.shape(a) != want:
+                raise ValueError(f"{n}: expected an array of shape {want}, got {np.shape(a)}")
+        offs, rows, spans = _spans(order, self.fields, set(arrays),
+                                   {n: np.shape(a)[0] for n, a in arrays.items()})
+        if not spans:
+            return
+        buf = np.concatenate([np.asarray(arrays[n], np.float64).ravel() for n in order
+                              if n in spans] + [np.zeros(1)])
+        kernel(buf, offs, rows)
 
     def fill(self, names, values=None, counts=None):
         """Fill the fields ``names`` with ``values`` (a number per field, default 0) in one
@@ -126,30 +172,27 @@ class Model(FieldSet):
 
     def load(self, points, cells, cal, incidence, real, counts):
         """Write a mesh and its calibration into the fields (padded to the capacity)."""
-        v = Sized(self, counts)
         npr = _np_of(real)
         self.n_nodes[0], self.n_cells[0] = len(points), len(cells)
-        v.X.from_numpy(points.astype(npr))
-        v.mass.from_numpy(cal.node_mass.astype(npr))
-        v.inv_mass.from_numpy((1.0 / cal.node_mass).astype(npr))
-        v.cell_nodes.from_numpy(cells.astype(np.int32))
-        v.l0.from_numpy(cal.l0.astype(npr))
-        v.k.from_numpy(cal.k.astype(npr))
+        offsets, entries = incidence
+        # in the fields' own dtypes: the write goes through float64, exactly
+        arrays = {"X": points.astype(npr), "mass": cal.node_mass.astype(npr),
+                  "inv_mass": (1.0 / cal.node_mass).astype(npr),
+                  "cell_nodes": cells.astype(np.int32), "l0": cal.l0.astype(npr),
+                  "k": cal.k.astype(npr), "node_offsets": offsets.astype(np.int32),
+                  "node_entries": np.asarray(entries, np.int32)}
         if "eps_f" in self.fields:
-            v.eps_f.from_numpy(finite(cal.eps_f).astype(npr))
+            arrays["eps_f"] = finite(cal.eps_f).astype(npr)
         if "onset" in self.fields:
             S = cal.onset.shape[-1]
-            v.onset.from_numpy(np.ascontiguousarray(cal.onset, dtype=npr).reshape(len(cells),
-                                                                                  S * S))
+            arrays["onset"] = np.asarray(cal.onset, dtype=npr).reshape(len(cells), S * S)
         if "theta0" in self.fields:
-            v.theta0.from_numpy(cal.theta0.astype(npr))
+            arrays["theta0"] = cal.theta0.astype(npr)
             lam = np.asarray(cal.lam)
             if self.NL > 1 and lam.ndim == 1:  # a calibration per cell, fields per corner
                 lam = np.repeat(lam[:, None], self.NL, axis=1)
-            v.lam.from_numpy(lam.astype(npr))
-        offsets, entries = incidence
-        v.node_offsets.from_numpy(offsets.astype(np.int32))
-        v.node_entries.from_numpy(np.asarray(entries, np.int32))
+            arrays["lam"] = lam.astype(npr)
+        self.write(arrays, counts)
         self.fill(("bc_kind", "bc_group", "bc_base", "bc_dir"), counts=counts)  # FREE
 
 
@@ -204,9 +247,12 @@ class FieldView:
     """A field as the mesh in it sees it: the first ``count`` entries of a pooled field.
     ``to_numpy`` / ``from_numpy`` / ``fill`` / indexing, like a Taichi field of that size."""
 
-    def __init__(self, field, count: int, owner=None):
+    def __init__(self, field, count: int, owner=None, fieldset=None, name=None):
         self.field, self.count = field, int(count)
         self._owner = owner  # keeps the fields' lease alive while the view is in use
+        # the FieldSet that holds the field (its one copy kernel), or None: a kernel of
+        # the field's own (_field_copier)
+        self._set, self._name = fieldset, name
 
     @property
     def shape(self):
@@ -216,10 +262,14 @@ class FieldView:
         f = self.field
         if len(f.shape) != 1 or f.shape[0] == self.count:
             return f.to_numpy()
-        out = np.empty((self.count,) + ((f.n,) if hasattr(f, "n") else ()), _np_of(f.dtype))
-        if self.count:
-            _copy("read")(f, out, self.count)
-        return out
+        return self._fieldset().read((self._name,), {self._kind: self.count})[self._name]
+
+    @property
+    def _kind(self):
+        return self._set.sizes[self._name] if self._set is not None else "field"
+
+    def _fieldset(self):
+        return self._set if self._set is not None else _field_copier(self.field)
 
     def from_numpy(self, arr):
         arr = np.asarray(arr)
@@ -232,7 +282,8 @@ class FieldView:
             want = (self.count,) + ((f.n,) if hasattr(f, "n") else ())
             if arr.shape != want:
                 raise ValueError(f"expected an array of shape {want}, got {arr.shape}")
-            _copy("write")(f, np.ascontiguousarray(arr, _np_of(f.dtype)), self.count)
+            self._fieldset().write({self._name: arr.astype(_np_of(f.dtype), copy=False)},
+                                   {self._kind: self.count})
 
     def fill(self, value):
         self.field.fill(value)
@@ -264,14 +315,15 @@ class Sized:
         fs = self.__dict__.get("_set")
         if fs is None or name not in fs.fields:
             raise AttributeError(name)
-        return FieldView(fs.fields[name], self._counts[fs.sizes[name]], self._owner)
+        return FieldView(fs.fields[name], self._counts[fs.sizes[name]], self._owner, fs, name)
 
     @property
     def checkpoint_fields(self):
         return self._set.checkpoint_fields
 
     def to_numpy(self) -> dict:
-        return {name: getattr(self, name).to_numpy() for name in self.checkpoint_fields}
+        """The checkpoint fields cut to the mesh, in one launch."""
+        return self._set.read(self.checkpoint_fields, self._counts)
 
     def from_numpy(self, arrays: dict):
         for name in self.checkpoint_fields:
@@ -293,48 +345,96 @@ def _fill_kernel(fields):
     return ti.kernel(fill)
 
 
-def _copy_kernels():
-    """(read, write): the first ``count`` entries of a 1D field into / from an ndarray
-    (count, [width]); one instantiation per field, like Taichi's to_numpy and from_numpy,
-    but moving only the entries a mesh uses, not the slot's whole capacity."""
+def _set_copy_kernel(kind: str, fields):
+    """The "read" or "write" kernel of 1D ``fields`` (a FieldSet's): field q's first
+    rows[q] entries to / from a float64 buffer at offset offs[q] (row-major, width n), each
+    field a serial loop (rows[q] = 0 skips it). One kernel, loaded once, for every copy of
+    a set's fields, where one instantiation per field cost a cache load each (~15-55 ms,
+    27 of them in a rock_tension run). Float64 holds the fields' f32, f64 and i32 values
+    exactly."""
 
-    def read(f, out, count):
-        for i in range(count):
-            if ti.static(hasattr(f, "n")):
-                # in runs of at most 32 (Taichi warns of longer unrolled loops; the onset
-                # correction of a tetrahedron has 36 entries)
-                for lo in ti.static(range(0, f.n, 32)):
-                    for c in ti.static(range(lo, min(lo + 32, f.n))):
-                        out[i, c] = f[i][c]
-            else:
-                out[i] = f[i]
+    def read(buf, offs, rows):
+        for q in ti.static(range(len(fields))):
+            f = ti.static(fields[q])
+            ti.loop_config(serialize=True)
+            for i in range(rows[q]):
+                if ti.static(hasattr(f, "n")):
+                    base = offs[q] + ti.cast(i, ti.i64) * f.n
+                    # in runs of at most 32 (Taichi warns of longer unrolled loops; the
+                    # onset correction of a tetrahedron has 36 entries)
+                    for lo in ti.static(range(0, f.n, 32)):
+                        for c in ti.static(range(lo, min(lo + 32, f.n))):
+                            buf[base + c] = ti.cast(f[i][c], ti.f64)
+                else:
+                    buf[offs[q] + i] = ti.cast(f[i], ti.f64)
 
-    def write(f, src, count):
-        for i in range(count):
-            if ti.static(hasattr(f, "n")):
-                for lo in ti.static(range(0, f.n, 32)):
-                    for c in ti.static(range(lo, min(lo + 32, f.n))):
-                        f[i][c] = src[i, c]
-            else:
-                f[i] = src[i]
+    def write(buf, offs, rows):
+        for q in ti.static(range(len(fields))):
+            f = ti.static(fields[q])
+            ti.loop_config(serialize=True)
+            for i in range(rows[q]):
+                if ti.static(hasattr(f, "n")):
+                    base = offs[q] + ti.cast(i, ti.i64) * f.n
+                    for lo in ti.static(range(0, f.n, 32)):
+                        for c in ti.static(range(lo, min(lo + 32, f.n))):
+                            f[i][c] = ti.cast(buf[base + c], f.dtype)
+                else:
+                    f[i] = ti.cast(buf[offs[q] + i], f.dtype)
 
-    read.__annotations__ = {"f": ti.template(), "out": ti.types.ndarray(), "count": ti.i32}
-    write.__annotations__ = {"f": ti.template(), "src": ti.types.ndarray(), "count": ti.i32}
-    return ti.kernel(read), ti.kernel(write)
+    fn = {"read": read, "write": write}[kind]
+    # set here, not in the signature: this module's annotations are strings
+    fn.__annotations__ = {"buf": ti.types.ndarray(dtype=ti.f64, ndim=1),
+                          "offs": ti.types.ndarray(dtype=ti.i64, ndim=1),
+                          "rows": ti.types.ndarray(dtype=ti.i32, ndim=1)}
+    return ti.kernel(fn)
 
 
-_COPY: dict = {}
+def _spans(order, fields, chosen, rows_of):
+    """(offs, rows, {name: (offset, rows, width)}) of the fields ``chosen`` among ``order``
+    packed one after the other in a float64 buffer."""
+    offs = np.zeros(len(order), np.int64)
+    rows = np.zeros(len(order), np.int32)
+    spans, pos = {}, 0
+    for q, n in enumerate(order):
+        if n in chosen:
+            f = fields[n]
+            r = min(int(rows_of[n]), f.shape[0])
+            w = f.n if hasattr(f, "n") else 1
+            offs[q], rows[q] = pos, r
+            spans[n] = (pos, r, w)
+            pos += r * w
+    return offs, rows, spans
 
 
-def _copy(kind: str):
-    """The read or write kernel of the current Taichi runtime (made once per runtime)."""
+class _OneField:
+    """A lone field (not a FieldSet's: a render or stress pass buffer) as a one-field set,
+    for FieldView."""
+
+    def __init__(self, field):
+        self.fields = {None: field}
+        self.sizes = {None: "field"}
+        self._copy_kernels = {}
+
+    _copier = FieldSet._copier
+    read = FieldSet.read
+    write = FieldSet.write
+
+
+_LONE: dict = {}
+
+
+def _field_copier(field) -> _OneField:
+    """The one-field set of a lone field, made once per field and Taichi runtime."""
     from . import runtime
     epoch = runtime.epoch()
-    if _COPY.get("epoch") != epoch:
-        _COPY.clear()
-        _COPY["epoch"] = epoch
-        _COPY["read"], _COPY["write"] = _copy_kernels()
-    return _COPY[kind]
+    if _LONE.get("epoch") != epoch:
+        _LONE.clear()
+        _LONE["epoch"] = epoch
+    key = id(field)
+    got = _LONE.get(key)
+    if got is None or got[0] is not field:
+        got = _LONE[key] = (field, _OneField(field))
+    return got[1]
 
 
 def counts(cell, n: int, m: int) -> dict:
