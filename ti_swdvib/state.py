@@ -353,7 +353,9 @@ def _set_copy_kernel(kind: str, fields):
     27 of them in a rock_tension run). Float64 holds the fields' f32, f64 and i32 values
     exactly."""
 
-    def read(buf, offs, rows):
+    reading = kind == "read"
+
+    def copy(buf, offs, rows):
         for q in ti.static(range(len(fields))):
             f = ti.static(fields[q])
             ti.loop_config(serialize=True)
@@ -364,29 +366,20 @@ def _set_copy_kernel(kind: str, fields):
                     # onset correction of a tetrahedron has 36 entries)
                     for lo in ti.static(range(0, f.n, 32)):
                         for c in ti.static(range(lo, min(lo + 32, f.n))):
-                            buf[base + c] = ti.cast(f[i][c], ti.f64)
-                else:
+                            if ti.static(reading):
+                                buf[base + c] = ti.cast(f[i][c], ti.f64)
+                            else:
+                                f[i][c] = ti.cast(buf[base + c], f.dtype)
+                elif ti.static(reading):
                     buf[offs[q] + i] = ti.cast(f[i], ti.f64)
-
-    def write(buf, offs, rows):
-        for q in ti.static(range(len(fields))):
-            f = ti.static(fields[q])
-            ti.loop_config(serialize=True)
-            for i in range(rows[q]):
-                if ti.static(hasattr(f, "n")):
-                    base = offs[q] + ti.cast(i, ti.i64) * f.n
-                    for lo in ti.static(range(0, f.n, 32)):
-                        for c in ti.static(range(lo, min(lo + 32, f.n))):
-                            f[i][c] = ti.cast(buf[base + c], f.dtype)
                 else:
                     f[i] = ti.cast(buf[offs[q] + i], f.dtype)
 
-    fn = {"read": read, "write": write}[kind]
     # set here, not in the signature: this module's annotations are strings
-    fn.__annotations__ = {"buf": ti.types.ndarray(dtype=ti.f64, ndim=1),
-                          "offs": ti.types.ndarray(dtype=ti.i64, ndim=1),
-                          "rows": ti.types.ndarray(dtype=ti.i32, ndim=1)}
-    return ti.kernel(fn)
+    copy.__annotations__ = {"buf": ti.types.ndarray(dtype=ti.f64, ndim=1),
+                            "offs": ti.types.ndarray(dtype=ti.i64, ndim=1),
+                            "rows": ti.types.ndarray(dtype=ti.i32, ndim=1)}
+    return ti.kernel(copy)
 
 
 def _spans(order, fields, chosen, rows_of):
