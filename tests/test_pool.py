@@ -97,7 +97,7 @@ def test_views_cut_fields_to_the_mesh():
         sim.state.u.from_numpy(np.zeros((31, 2)))
 
 
-def test_a_field_set_copies_any_of_its_fields_in_one_kernel_exactly():
+def test_a_field_set_copies_any_of_its_fields_in_one_kernel_exactly(monkeypatch):
     """FieldSet.read / write: any subset of a set's fields (f64, f32, i32; scalars and
     vectors, a tetrahedron's 36-entry onset) cut to a mesh's counts, through one kernel per
     set and direction (a kernel per field cost a cache load each), bit for bit; the fields
@@ -135,6 +135,17 @@ def test_a_field_set_copies_any_of_its_fields_in_one_kernel_exactly():
     assert set(fs._copy_kernels) == {"read", "write"}  # one kernel each, for every copy
     with pytest.raises(ValueError, match="c: expected an array of shape"):
         fs.write({"c": np.zeros((3, 2), np.int32)}, counts)
+    # a copy larger than COPY_CHUNK values takes several launches, with the same result
+    import ti_swdvib.state as state
+    monkeypatch.setattr(state, "COPY_CHUNK", 7)
+    assert len(state._chunks(("a", "b", "c", "d"), fs.fields,
+                             {"a": 4, "b": 3, "c": 3, "d": 3})) == 4
+    fs.write(want, counts)
+    chunked = fs.read(("d", "a", "c", "b"), counts)
+    assert list(chunked) == ["d", "a", "c", "b"]
+    for k, v in want.items():
+        assert np.array_equal(chunked[k], v), k
+    monkeypatch.undo()
     lone = ti.field(ti.f32, 6)  # a field of no set (render, stress buffers)
     FieldView(lone, 4).from_numpy(np.arange(4, dtype=np.float32))
     assert np.array_equal(FieldView(lone, 4).to_numpy(), np.arange(4, dtype=np.float32))

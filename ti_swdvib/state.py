@@ -75,38 +75,37 @@ class FieldSet:
 
     def read(self, names, counts) -> dict:
         """{name: the first counts[kind] entries of field ``name``} (numpy, the field's
-        dtype) for the 1D fields ``names``, in one launch."""
+        dtype) for the 1D fields ``names``, in one launch (one per COPY_CHUNK values)."""
         order, kernel = self._copier("read")
-        offs, rows, spans = _spans(order, self.fields, set(names),
-                                   {n: counts[self.sizes[n]] for n in names})
-        buf = np.empty(max(sum(r * w for _, r, w in spans.values()), 1), np.float64)
-        if spans:
-            kernel(buf, offs, rows)
+        rows_of = {n: min(int(counts[self.sizes[n]]), self.fields[n].shape[0]) for n in names}
         out = {}
-        for n in names:
-            f = self.fields[n]
-            p, r, w = spans[n]
-            a = buf[p:p + r * w]
-            out[n] = (a.reshape(r, w) if hasattr(f, "n") else a).astype(_np_of(f.dtype))
-        return out
+        for group in _chunks(order, self.fields, rows_of):
+            offs, rows, spans = _spans(order, self.fields, group, rows_of)
+            buf = np.empty(max(sum(r * w for _, r, w in spans.values()), 1), np.float64)
+            kernel(buf, offs, rows)
+            for n in group:
+                f = self.fields[n]
+                p, r, w = spans[n]
+                a = buf[p:p + r * w]
+                out[n] = (a.reshape(r, w) if hasattr(f, "n") else a).astype(_np_of(f.dtype))
+        return {n: out[n] for n in names}
 
     def write(self, arrays: dict, counts) -> None:
         """Write each array of ``arrays`` (name -> (count, [width]) array) into the first
-        entries of its 1D field, in one launch (values go through float64, exact for the
-        fields' f32, f64 and i32)."""
+        entries of its 1D field, in one launch (one per COPY_CHUNK values; they go through
+        float64, exact for the fields' f32, f64 and i32)."""
         order, kernel = self._copier("write")
         for n, a in arrays.items():
             f = self.fields[n]
             want = (int(counts[self.sizes[n]]),) + ((f.n,) if hasattr(f, "n") else ())
             if np.shape(a) != want:
                 raise ValueError(f"{n}: expected an array of shape {want}, got {np.shape(a)}")
-        offs, rows, spans = _spans(order, self.fields, set(arrays),
-                                   {n: np.shape(a)[0] for n, a in arrays.items()})
-        if not spans:
-            return
-        buf = np.concatenate([np.asarray(arrays[n], np.float64).ravel() for n in order
-                              if n in spans] + [np.zeros(1)])
-        kernel(buf, offs, rows)
+        rows_of = {n: np.shape(a)[0] for n, a in arrays.items()}
+        for group in _chunks(order, self.fields, rows_of):
+            offs, rows, spans = _spans(order, self.fields, group, rows_of)
+            buf = np.concatenate([np.asarray(arrays[n], np.float64).ravel() for n in order
+                                  if n in spans] + [np.zeros(1)])
+            kernel(buf, offs, rows)
 
     def fill(self, names, values=None, counts=None):
         """Fill the fields ``names`` with ``values`` (a number per field, default 0) in one
@@ -380,6 +379,30 @@ def _set_copy_kernel(kind: str, fields):
                             "offs": ti.types.ndarray(dtype=ti.i64, ndim=1),
                             "rows": ti.types.ndarray(dtype=ti.i32, ndim=1)}
     return ti.kernel(copy)
+
+
+#: most float64 values one copy launch packs (64 MB): a larger copy takes several launches
+#: of the same kernel, so loading a mesh of millions of cells needs no buffer of all its fields
+COPY_CHUNK = 1 << 23
+
+
+def _chunks(order, fields, rows_of):
+    """The fields of ``rows_of`` (name -> rows) in ``order``, in groups of at most
+    COPY_CHUNK values (a larger field alone)."""
+    groups, group, size = [], set(), 0
+    for n in order:
+        if n not in rows_of:
+            continue
+        f = fields[n]
+        v = int(rows_of[n]) * (f.n if hasattr(f, "n") else 1)
+        if group and size + v > COPY_CHUNK:
+            groups.append(group)
+            group, size = set(), 0
+        group.add(n)
+        size += v
+    if group:
+        groups.append(group)
+    return groups
 
 
 def _spans(order, fields, chosen, rows_of):
