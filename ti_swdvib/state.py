@@ -347,17 +347,21 @@ def _fill_kernel(fields):
 def _set_copy_kernel(kind: str, fields):
     """The "read" or "write" kernel of 1D ``fields`` (a FieldSet's): field q's first
     rows[q] entries to / from a float64 buffer at offset offs[q] (row-major, width n), each
-    field a serial loop (rows[q] = 0 skips it). One kernel, loaded once, for every copy of
-    a set's fields, where one instantiation per field cost a cache load each (~15-55 ms,
-    27 of them in a rock_tension run). Float64 holds the fields' f32, f64 and i32 values
-    exactly."""
+    field a loop of its own, serial on a CPU (rows[q] = 0 skips it). One kernel, loaded
+    once, for every copy of a set's fields, where one instantiation per field cost a cache
+    load each (~15-55 ms, 27 of them in a rock_tension run). Float64 holds the fields' f32,
+    f64 and i32 values exactly."""
+    from . import runtime
 
     reading = kind == "read"
+    # serial on a CPU, where a parallel loop costs ~100 us of hand-over per field even with
+    # no rows to copy; parallel on a GPU, where one thread would copy millions of entries
+    serial = runtime.cpu_threads() is not None
 
     def copy(buf, offs, rows):
         for q in ti.static(range(len(fields))):
             f = ti.static(fields[q])
-            ti.loop_config(serialize=True)
+            ti.loop_config(serialize=serial)
             for i in range(rows[q]):
                 if ti.static(hasattr(f, "n")):
                     base = offs[q] + ti.cast(i, ti.i64) * f.n
