@@ -35,6 +35,10 @@ class Verlet:
         self.forces = forces
         self.damping = bool(damping)
         self.real = real
+        from . import runtime
+        # the finiteness check runs serial on a CPU: a parallel loop's hand-over (~100 us on
+        # a 2-core VM) is more than the check of a small mesh; parallel on a GPU
+        self.serial_check = runtime.cpu_threads() is not None
         # load path values of the prescribed groups at t_{n+1} of each step of a batch
         self.buffers = FieldSet({"table": (BATCH, MAX_GROUPS), "totals": len(TOTALS)})
         self.path_buf = self.buffers.add("path_buf", ti.f64, "table")
@@ -71,6 +75,17 @@ class Verlet:
                 self.w_ext[i] += ti.cast(-0.5 * self.f[i][d] * du, ti.f64)
                 self.v[i][d] = du / dt
                 self.u[i][d] = u_new
+
+    @ti.kernel
+    def load_path(self, table: ti.types.ndarray(dtype=ti.f64, ndim=2), rows: ti.i32):
+        """The load path values [m] of the prescribed groups at the next ``rows`` steps
+        (rows x MAX_GROUPS) into the path buffer: the rows a batch uses, serial on a CPU
+        (Taichi's from_numpy of the whole 1024-row table took ~200 us, mostly a parallel
+        loop's hand-over)."""
+        ti.loop_config(serialize=self.serial_check)
+        for s in range(rows):
+            for g in ti.static(range(MAX_GROUPS)):
+                self.path_buf[s, g] = table[s, g]
 
     @ti.kernel
     def kick_drift(self, dt: float, c: float, s: ti.i32):
@@ -178,6 +193,7 @@ class Verlet:
         """Index of the first node with a non-finite displacement or velocity, or -1."""
         n = self.n_nodes[0]
         self.bad[0] = n
+        ti.loop_config(serialize=self.serial_check)
         for i in range(self.n_nodes[0]):
             ok = True
             for d in ti.static(range(self.dim)):

@@ -292,10 +292,10 @@ class Simulation:
             # up to the next finiteness check, at most one path buffer of steps
             todo = min(n - done, BATCH, every - (self.n_steps % every) if every else BATCH)
             t_next = (self.n_steps + 1 + np.arange(todo)) * dt
-            buf = np.zeros((BATCH, len(self._path_vector(0.0))))
+            buf = np.zeros((todo, len(self._path_vector(0.0))))
             for g, grp in enumerate(self.groups):
-                buf[:todo, g] = grp["path"].sample(t_next)
-            integ.path_buf.from_numpy(buf)
+                buf[:, g] = grp["path"].sample(t_next)
+            integ.load_path(buf, todo)
             if batched:
                 integ.steps_serial(todo, dt, c, 0)
             else:
@@ -448,8 +448,12 @@ class Simulation:
         broken bonds a count]."""
         from .integrator import TOTALS
         runtime.check(self.epoch)
-        self.integrator.totals(self.dt, self.damping)
-        return dict(zip(TOTALS, self.integrator.tot.to_numpy().tolist()))
+        integ = self.integrator
+        integ.totals(self.dt, self.damping)
+        # through the buffers' own copy kernel (Taichi's to_numpy is a parallel loop: its
+        # hand-over cost more than the 7 numbers)
+        tot = integ.buffers.read(("tot",), integ.buffers.capacity)["tot"]
+        return dict(zip(TOTALS, tot.tolist()))
 
     def _state_energy(self) -> float:
         """Kinetic + stored energy now [J]."""
