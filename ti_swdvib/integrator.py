@@ -36,9 +36,7 @@ class Verlet:
         self.damping = bool(damping)
         self.real = real
         from . import runtime
-        # the finiteness check runs serial on a CPU: a parallel loop's hand-over (~100 us on
-        # a 2-core VM) is more than the check of a small mesh; parallel on a GPU
-        self.serial_check = runtime.cpu_threads() is not None
+        self.serial_check = runtime.serial_small_loops()
         # load path values of the prescribed groups at t_{n+1} of each step of a batch
         self.buffers = FieldSet({"table": (BATCH, MAX_GROUPS), "totals": len(TOTALS)})
         self.path_buf = self.buffers.add("path_buf", ti.f64, "table")

@@ -141,6 +141,14 @@ def cpu_threads() -> int | None:
     return key[2] or os.cpu_count() or 1
 
 
+def serial_small_loops() -> bool:
+    """Whether the small per-row loops (field copies, the finiteness check, the load path's
+    rows) run serial: on a CPU, where a parallel loop's hand-over costs ~100 us on a 2-core
+    VM, more than such a loop's work; not on a GPU, where one thread would walk millions
+    of entries."""
+    return cpu_threads() is not None
+
+
 def epoch() -> int:
     return _current["epoch"]
 

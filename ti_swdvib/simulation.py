@@ -228,13 +228,6 @@ class Simulation:
         prescribed by any group)."""
         return self._bc_kind == 0
 
-    def _path_vector(self, t):
-        from .state import MAX_GROUPS
-        p = np.zeros(MAX_GROUPS)
-        for g, grp in enumerate(self.groups):
-            p[g] = grp["path"](t)
-        return p
-
     # -- stepping ------------------------------------------------------------------------
     def step(self, n: int = 1, check_every: int = 1000):
         """Advance n steps of dt. Checks the state for NaN/Inf every ``check_every`` steps and
@@ -284,6 +277,7 @@ class Simulation:
         """n steps in serial batches (``batched``) or parallel launches, checking the state
         every ``check_every`` steps of the run."""
         from .integrator import BATCH
+        from .state import MAX_GROUPS
         integ = self.integrator
         dt, c = self.dt, self.damping
         every = check_every if check_every else n
@@ -292,7 +286,7 @@ class Simulation:
             # up to the next finiteness check, at most one path buffer of steps
             todo = min(n - done, BATCH, every - (self.n_steps % every) if every else BATCH)
             t_next = (self.n_steps + 1 + np.arange(todo)) * dt
-            buf = np.zeros((todo, len(self._path_vector(0.0))))
+            buf = np.zeros((todo, MAX_GROUPS))
             for g, grp in enumerate(self.groups):
                 buf[:, g] = grp["path"].sample(t_next)
             integ.load_path(buf, todo)
@@ -498,9 +492,10 @@ class Simulation:
                 "bond_alive": bits[:, :NB].astype(bool), "corner_alive": bits[:, NB:].astype(bool)}
 
     def broken_bonds(self) -> int:
-        """Number of broken bonds (each cell owns its bonds, so a mesh edge counts twice):
-        Verlet.totals' count, the one a history row takes."""
-        return int(self._totals()["broken_bonds"])
+        """Number of broken bonds (each cell owns its bonds, so a mesh edge counts twice),
+        from the alive bits; a history row takes the same count from Verlet.totals, which
+        also sums every cell's energies."""
+        return int((~self.bond_states()["bond_alive"]).sum())
 
     def softening(self) -> np.ndarray:
         """Per-cell softening damage D (m,) [-] of regularization "cell": 0 until the cell's

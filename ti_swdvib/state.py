@@ -354,9 +354,8 @@ def _set_copy_kernel(kind: str, fields):
     from . import runtime
 
     reading = kind == "read"
-    # serial on a CPU, where a parallel loop costs ~100 us of hand-over per field even with
-    # no rows to copy; parallel on a GPU, where one thread would copy millions of entries
-    serial = runtime.cpu_threads() is not None
+    # a field with no rows to copy would still pay a parallel loop's hand-over
+    serial = runtime.serial_small_loops()
 
     def copy(buf, offs, rows):
         for q in ti.static(range(len(fields))):
