@@ -156,6 +156,18 @@ def test_bad_options(tmp_path, capsys, extra, field):
     _check(capsys, args, field, out)
 
 
+def test_an_arch_the_machine_lacks(tmp_path, capsys):
+    """--arch cuda (or vulkan) where there is no such device: one line naming arch, exit 2,
+    no run folder (not argparse's check: the arch is a valid name)."""
+    from test_pool import _absent_arch
+    absent = _absent_arch()
+    if absent is None:
+        pytest.skip("this machine has every arch Taichi offers here")
+    args, out = _run(tmp_path, "uniaxial_tension", extra=["--arch", absent])
+    err = _check(capsys, args, "arch", out)
+    assert absent in err and not out.exists()
+
+
 def test_resume_without_a_run(tmp_path, capsys):
     _check(capsys, ["resume", str(tmp_path)], "dir")
 

@@ -209,6 +209,36 @@ def test_history_totals_equal_the_sums_in_numpy(mat):
         assert t[k] == pytest.approx(v, rel=1e-12), k
     assert {k: t[k] for k in sim.energies()} == sim.energies()  # the same launch's numbers
     assert sim.broken_bonds() == t["broken_bonds"]
+    if mat.regularization == "cell":
+        _blocked_totals_equal(sim, t)
+
+
+def _blocked_totals_equal(sim, t):
+    """The totals as a GPU takes them (loops in parallel over blocks of TOTALS_BLOCK cells
+    and nodes, then the blocks' sums in order), here with blocks of 37 that divide neither
+    count: the same sums to round-off, the same count, and the same bits twice."""
+    from ti_swdvib import integrator, runtime
+    mp = pytest.MonkeyPatch()
+    mp.setattr(runtime, "serial_small_loops", lambda: False)
+    mp.setattr(integrator, "TOTALS_BLOCK", 37)
+    try:
+        integ = sim.integrator
+        gpu_like = integrator.Verlet(sim.cell, integ.model, integ.state, integ.forces,
+                                     integ.damping, sim.real)
+    finally:
+        mp.undo()
+    assert gpu_like.block_cells == 37 and not gpu_like.serial_check
+    assert len(sim.cells) % 37 and len(sim.points) % 37 and len(sim.cells) > 37
+    got = []
+    for _ in range(2):
+        gpu_like.totals(sim.dt, sim.damping)
+        got.append(gpu_like.tot.to_numpy().copy())
+    assert np.array_equal(got[0], got[1])
+    for k, name in enumerate(integrator.TOTALS):
+        assert got[0][k] == pytest.approx(t[name], rel=1e-12, abs=1e-300), name
+    assert got[0][integrator.TOTALS.index("broken_bonds")] == t["broken_bonds"]
+    gpu_like.buffers.destroy()
+    gpu_like.partials.destroy()
 
 
 @pytest.mark.parametrize("math_mode", ["fast", "exact"])

@@ -72,6 +72,36 @@ def test_two_live_simulations_do_not_share_fields():
     assert a.state.u.field is not b.state.u.field
 
 
+def _absent_arch():
+    """An arch Taichi knows that this machine lacks (None where it has them all)."""
+    from ti_swdvib import runtime
+    return next((a for a in ("cuda", "vulkan") if not runtime._arch_available(a)), None)
+
+
+def test_an_arch_the_machine_lacks_leaves_the_running_simulations_alone():
+    """Asking for a GPU that is not there is a one-line InputError naming arch, taken
+    before Taichi starts on it: an init that falls back to the CPU would have reset the
+    running runtime (and every field of the live simulations) on the way. A simulation
+    built before steps on to the bits of a twin that was never interrupted."""
+    from ti_swdvib import runtime
+    from ti_swdvib.errors import InputError
+    absent = _absent_arch()
+    if absent is None:
+        pytest.skip("this machine has every arch Taichi offers here")
+    mesh = grid(10, 10, 0.02, 0.02, jitter=0.2)
+    twin = _result(_pulled(mesh, ROCK, steps=200))
+    sim = _pulled(mesh, ROCK, steps=100)
+    epoch = runtime.epoch()
+    with pytest.raises(InputError, match="arch") as err:
+        runtime.ensure(absent, "f64")
+    assert absent in str(err.value) and "\n" not in str(err.value)
+    assert runtime.epoch() == epoch
+    sim.step(100)
+    got = _result(sim)
+    assert np.array_equal(got[0], twin[0]) and np.array_equal(got[1], twin[1])
+    assert got[2] == twin[2]
+
+
 def test_memory_stays_bounded_over_many_simulations():
     """A process that builds many simulations (a sweep, a notebook) keeps a few slots:
     slots a larger one replaces are freed."""

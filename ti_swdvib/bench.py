@@ -96,8 +96,13 @@ GRID_ABOVE = 2_000_000
 
 
 def _specimen(cells_target: int):
+    """The 50 x 100 mm rectangle of about ``cells_target`` triangles: meshed by gmsh, or
+    above GRID_ABOVE cells (or where gmsh is not installed, as on the GPU machine of
+    .ci/gpu) a jittered grid."""
+    import importlib.util
+
     W, H = 0.05, 0.1
-    if cells_target > GRID_ABOVE:
+    if cells_target > GRID_ABOVE or importlib.util.find_spec("gmsh") is None:
         return _grid_specimen(W, H, cells_target).renumber("hilbert")
     from .geometry import rectangle
 

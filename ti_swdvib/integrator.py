@@ -17,6 +17,11 @@ from .state import FieldSet, bind_fields, FREE, MAX_GROUPS
 BATCH = 1024
 #: the entries of ``Verlet.totals`` (what a history row samples), in its order
 TOTALS = ("stored", "plastic", "fracture", "kinetic", "damping", "external", "broken_bonds")
+#: cells (nodes) a thread of ``Verlet.totals`` sums in index order where its loops run in
+#: parallel (a GPU): the partial sums of fixed blocks, then their sum in block order, so
+#: the bits do not depend on the threads; on a CPU, whose small loops run serial, one block
+#: holds the whole mesh (the sum in index order)
+TOTALS_BLOCK = 1024
 
 
 @ti.data_oriented
@@ -42,6 +47,15 @@ class Verlet:
         self.path_buf = self.buffers.add("path_buf", ti.f64, "table")
         self.tot = self.buffers.add("tot", ti.f64, "totals")
         self.buffers.finalize()
+        # Partial sums of the totals, in a tree of their own (the stepping kernels' fields
+        # stay as they were, and so do their cached compilations).
+        cap_cells, cap_nodes = int(model.capacity["cell"]), int(model.capacity["node"])
+        self.block_cells = max(cap_cells, 1) if self.serial_check else TOTALS_BLOCK
+        self.block_nodes = max(cap_nodes, 1) if self.serial_check else TOTALS_BLOCK
+        rows = max(-(-cap_cells // self.block_cells), -(-cap_nodes // self.block_nodes), 1)
+        self.partials = FieldSet({"blocks": (rows, len(TOTALS))})
+        self.part = self.partials.add("part", ti.f64, "blocks")
+        self.partials.finalize()
 
     @ti.func
     def next_velocity(self, v0, a, dt, c):
@@ -140,13 +154,17 @@ class Verlet:
         stored energy, plastic and fracture dissipation [J], the kinetic energy of the free
         components at t_n [J] (1/2 m v_{n-1/2} . v_{n+1/2}, as the leapfrog conserves it),
         the damping and external work [J], and the broken bonds (each cell owns its bonds).
-        One launch instead of a cell-energy pass and six copies to numpy; every sum is a
-        serial loop in index order, so the same state gives the same bits."""
-        ti.loop_config(serialize=True)
-        for _ in range(1):
+        One launch instead of a cell-energy pass and six copies to numpy. Each sum is taken
+        in index order over fixed blocks (TOTALS_BLOCK; a thread each where loops run in
+        parallel, one block on a CPU), then over the blocks in order: the same state gives
+        the same bits, and a GPU does not run a whole cell-energy pass on one thread."""
+        nc, nn = self.n_cells[0], self.n_nodes[0]
+        bc, bn = ti.static(self.block_cells), ti.static(self.block_nodes)
+        ti.loop_config(serialize=self.serial_check)
+        for b in range((nc + bc - 1) // bc):
             stored, plastic, frac = ti.f64(0.0), ti.f64(0.0), ti.f64(0.0)
             broken = 0
-            for cell in range(self.n_cells[0]):
+            for cell in range(b * bc, ti.min(b * bc + bc, nc)):
                 w = self.forces.cell_energy_of(cell)
                 stored += w[0]
                 plastic += w[1]
@@ -157,8 +175,14 @@ class Verlet:
                 while dead != 0:
                     broken += dead & 1
                     dead >>= 1
+            self.part[b, 0] = stored
+            self.part[b, 1] = plastic
+            self.part[b, 2] = frac
+            self.part[b, 6] = ti.cast(broken, ti.f64)
+        ti.loop_config(serialize=self.serial_check)
+        for b in range((nn + bn - 1) // bn):
             kinetic, damp, ext = ti.f64(0.0), ti.f64(0.0), ti.f64(0.0)
-            for i in range(self.n_nodes[0]):
+            for i in range(b * bn, ti.min(b * bn + bn, nn)):
                 m = ti.cast(self.mass[i], ti.f64)
                 for d in ti.static(range(self.dim)):
                     if self.bc_kind[i][d] == FREE:
@@ -167,13 +191,18 @@ class Verlet:
                         kinetic += 0.5 * m * vm * vp
                 damp += self.w_damp[i]
                 ext += self.w_ext[i]
-            self.tot[0] = stored
-            self.tot[1] = plastic
-            self.tot[2] = frac
-            self.tot[3] = kinetic
-            self.tot[4] = damp
-            self.tot[5] = ext
-            self.tot[6] = ti.cast(broken, ti.f64)
+            self.part[b, 3] = kinetic
+            self.part[b, 4] = damp
+            self.part[b, 5] = ext
+        ti.loop_config(serialize=True)
+        for k in range(ti.static(len(TOTALS))):
+            blocks = (nn + bn - 1) // bn
+            if k < 3 or k == 6:
+                blocks = (nc + bc - 1) // bc
+            total = ti.f64(0.0)
+            for b in range(blocks):
+                total += self.part[b, k]
+            self.tot[k] = total
 
     @ti.func
     def _finite(self, x):

@@ -121,16 +121,42 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
     )
     if cpu_threads:
         kwargs["cpu_max_num_threads"] = int(cpu_threads)
+    if arch != "cpu" and not _arch_available(arch):
+        # asked before ti.init: an init that falls back to the CPU would reset the running
+        # runtime (every field of the simulations alive in it) on the way to this error
+        raise InputError("arch", f"must be an arch this machine has: {arch!r} is not "
+                                 f"available here (no driver or device found); use cpu")
     _memoize_source_lookups()
     try:
         ti.init(**kwargs)
     except Exception as exc:  # an arch that is not there
+        _current["key"], _current["epoch"] = None, _current["epoch"] + 1  # what ran is gone
         raise InputError("arch", f"Taichi could not start on {arch!r}: {exc}".splitlines()[0])
     if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
+        _current["key"], _current["epoch"] = None, _current["epoch"] + 1
         raise InputError("arch", f"{arch!r} is not available on this machine (Taichi fell back to cpu)")
     _current["key"] = key
     _current["epoch"] += 1
     return _current["epoch"]
+
+
+def _arch_available(arch: str) -> bool:
+    """Whether Taichi finds a driver and device for ``arch`` (without starting on it)."""
+    import taichi as ti
+    from taichi import _logging
+    from taichi.lang.misc import is_arch_supported
+
+    # the probe's own warnings ("libcuda.so lib not found") would come before the one-line
+    # error a user gets
+    levels = ("trace", "debug", "info", "warn", "error", "critical")
+    level = next((lv for lv in levels if _logging.is_logging_effective(lv)), "warn")
+    _logging.set_logging_level("error")
+    try:
+        return bool(is_arch_supported(getattr(ti, arch)))
+    except Exception:
+        return False
+    finally:
+        _logging.set_logging_level(level)
 
 
 def cpu_threads() -> int | None:
