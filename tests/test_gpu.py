@@ -14,7 +14,7 @@ from ti_swdvib import runtime
 
 pytestmark = [
     pytest.mark.gpu,
-    pytest.mark.skipif(not runtime._arch_available("cuda"), reason="no CUDA device here"),
+    pytest.mark.skipif(not runtime.arch_available("cuda"), reason="no CUDA device here"),
     pytest.mark.filterwarnings("ignore:.*crack-band"),
 ]
 

@@ -75,7 +75,7 @@ def test_two_live_simulations_do_not_share_fields():
 def _absent_arch():
     """An arch Taichi knows that this machine lacks (None where it has them all)."""
     from ti_swdvib import runtime
-    return next((a for a in ("cuda", "vulkan") if not runtime._arch_available(a)), None)
+    return next((a for a in ("cuda", "vulkan") if not runtime.arch_available(a)), None)
 
 
 def test_an_arch_the_machine_lacks_leaves_the_running_simulations_alone():

@@ -121,7 +121,7 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
     )
     if cpu_threads:
         kwargs["cpu_max_num_threads"] = int(cpu_threads)
-    if arch != "cpu" and not _arch_available(arch):
+    if arch != "cpu" and not arch_available(arch):
         # asked before ti.init: an init that falls back to the CPU would reset the running
         # runtime (every field of the simulations alive in it) on the way to this error
         raise InputError("arch", f"must be an arch this machine has: {arch!r} is not "
@@ -140,7 +140,7 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
     return _current["epoch"]
 
 
-def _arch_available(arch: str) -> bool:
+def arch_available(arch: str) -> bool:
     """Whether Taichi finds a driver and device for ``arch`` (without starting on it)."""
     import taichi as ti
     from taichi import _logging
