@@ -115,6 +115,29 @@ def test_correction_is_kept_per_mesh_and_handed_out_as_a_copy():
     assert _cal(mesh, MAT.replace(regularization="paper")).onset is None
 
 
+def test_the_speed_bench_times_large_meshes_without_the_solve(monkeypatch):
+    """bench._simulation above ONSET_SOLVE_CELLS: the identity for A^-1 (no solve; the step
+    reads and applies it the same), the real correction below it and again after it (the
+    identity is never cached for a run)."""
+    from ti_swdvib import bench
+    mesh = rectangle(0.03, 0.03, 5e-3)
+    calls = []
+    real_solve = cc._solve
+    monkeypatch.setattr(cc, "_solve", lambda *a: calls.append(1) or real_solve(*a))
+    cc._cache.clear()
+    monkeypatch.setattr(bench, "ONSET_SOLVE_CELLS", len(mesh.cells) - 1)
+    sim = bench._simulation(mesh, MAT, ("angles", "plasticity", "fracture"), "f64", "cpu")
+    assert sim.onset_correction and not calls
+    assert np.array_equal(sim.cal.onset, np.broadcast_to(np.eye(3), (len(mesh.cells), 3, 3)))
+    assert np.array_equal(sim.model.onset.to_numpy(), sim.cal.onset.reshape(-1, 9))
+    assert not cc._identity["on"]
+    real = _cal(mesh).onset
+    assert calls and np.abs(real - np.eye(3)).max() > 1e-3
+    monkeypatch.setattr(bench, "ONSET_SOLVE_CELLS", len(mesh.cells))
+    again = bench._simulation(mesh, MAT, ("angles", "plasticity", "fracture"), "f64", "cpu")
+    np.testing.assert_array_equal(again.cal.onset, real)
+
+
 def test_a_lattice_without_stiffness_reads_its_own_strain():
     """No stiffness at all (nothing to measure a concentration with): the identity, finite,
     no warning or error."""

@@ -93,6 +93,9 @@ def triad_bandwidth(n: int = 20_000_000, repeat: int = 5) -> float:
 #: above this many cells the bench meshes a jittered grid in numpy instead of gmsh (a few
 #: seconds instead of minutes for the GPU sizes)
 GRID_ABOVE = 2_000_000
+#: meshes above this many cells time their step with an identity onset correction
+#: (_simulation): its solve is what their set-up would spend most of its time on
+ONSET_SOLVE_CELLS = 200_000
 
 
 def _specimen(cells_target: int):
@@ -305,11 +308,17 @@ def speed(out: str, quick: bool = False, arch: str = "cpu", sizes=None, precisio
 
 
 def _simulation(mesh, mat, effects, prec, arch):
+    """A Simulation of ``mesh`` for timing; above ONSET_SOLVE_CELLS cells its onset
+    correction is the identity (concentration.identity_for_timing: the same bytes and
+    arithmetic a step, without the set-up's solve)."""
+    import contextlib
     import warnings
 
+    from .concentration import identity_for_timing
     from .simulation import Simulation
 
-    with warnings.catch_warnings():
+    solve = len(mesh.cells) <= ONSET_SOLVE_CELLS
+    with warnings.catch_warnings(), (contextlib.nullcontext() if solve else identity_for_timing()):
         warnings.simplefilter("ignore")
         return Simulation(mesh, mat, effects=effects, precision=prec, arch=arch)
 
