@@ -103,6 +103,28 @@ def test_concentration_of_a_gmsh_mesh_matches_a_dense_solve():
                                np.broadcast_to(Ey, (len(r), 3)), atol=2e-3 * np.abs(Ey).max())
 
 
+def test_the_coarse_correction_of_large_meshes_solves_the_same_lattice_in_fewer_iterations(
+        monkeypatch):
+    """Above COARSE_ABOVE_NODES the CG adds the rigid motions of boxes of nodes to its
+    Jacobi preconditioner: here forced on the 4 mm rectangle (boxes of ~60 nodes), A
+    against the dense solve as the Jacobi CG's is (1e-3) and against the Jacobi CG's own to
+    the solver's tolerance, in under half its iterations; the same bits twice."""
+    mesh = rectangle(0.05, 0.1, 4e-3)
+    cal = _cal(mesh)
+    args = (mesh.points, mesh.cells, cal.k, cal.l0, cal.lam)
+    A_jacobi = cc.concentration(*args)
+    jacobi = dict(cc.last_solve)
+    monkeypatch.setattr(cc, "COARSE_ABOVE_NODES", 0)
+    monkeypatch.setattr(cc, "COARSE_BOX_NODES", 60)
+    A = cc.concentration(*args)
+    coarse = dict(cc.last_solve)
+    assert jacobi["boxes"] == 0 and coarse["boxes"] >= 0.5 * len(mesh.points) / 60
+    assert coarse["iterations"] < 0.5 * jacobi["iterations"], (coarse, jacobi)
+    assert np.abs(A - _dense(mesh, cal)).max() < 1e-3
+    assert np.abs(A - A_jacobi).max() < 2e-4
+    np.testing.assert_array_equal(cc.concentration(*args), A)
+
+
 def test_correction_is_kept_per_mesh_and_handed_out_as_a_copy():
     mesh = rectangle(0.03, 0.03, 5e-3)
     cal = _cal(mesh)

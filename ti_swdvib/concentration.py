@@ -39,9 +39,19 @@ TOLERANCE = 1e-5
 #: and the most iterations they take (from the uniform strain of the mean stiffness the
 #: residual is local, so they stop long before: ~150-450 on those meshes)
 MAX_ITERATIONS = 5000
+#: triangle meshes of more nodes than this add a coarse correction to the CG's Jacobi
+#: preconditioner (``_coarse``): with Jacobi alone the iterations grow with the mesh
+#: (1,428 at 250,000 cells, 67 s), with it they stay near a hundred (114 there, 13 s)
+COARSE_ABOVE_NODES = 20_000
+#: the coarse space: the rigid motions of boxes of about this many nodes, and at most
+#: COARSE_BOXES boxes (its dense pseudo-inverse grows as their cube)
+COARSE_BOX_NODES = 400
+COARSE_BOXES = 800
 #: corrections kept per process (``onset_correction``)
 CACHE_SIZE = 8
 _cache = LRU(CACHE_SIZE)
+#: the last solve's iterations and coarse boxes (0: Jacobi alone), for reports and tests
+last_solve = {"iterations": 0, "boxes": 0}
 
 
 def _pairs(dim):
@@ -242,17 +252,67 @@ def concentration(points, cells, k, l0, lam):
         for r, (c, d) in enumerate(pairs):
             H[c, d] = H[d, c] = e0[r]
         u0[:, q] = ((points - points.mean(0)) @ H.T).ravel()
-    u = _solve(Ke, dof, f, u0)
+    coarse = _coarse(Ke, dof, points) if dim == 2 and n > COARSE_ABOVE_NODES else None
+    u = _solve(Ke, dof, f, u0, coarse)
     Ec = B @ u[dof]                                  # (m, S components, S loads)
     Em = np.einsum("m,miq->iq", volume, Ec) / volume.sum()
     return Ec @ np.linalg.inv(Em)
 
 
-def _solve(Ke, dof, f, u0):
-    """u (N, q) with K u = f (N, q), by Jacobi-preconditioned conjugate gradients from u0,
-    the q load cases side by side. No node is held: the loads are self-equilibrated (a
-    uniform stress on a closed boundary), so the iterates stay off the rigid motions; a
-    node no stiff cell touches stays at u0."""
+def _coarse(Ke, dof, points):
+    """A coarse correction for ``_solve`` on a triangle mesh: the rigid motions (two
+    translations, a rotation) of boxes of about COARSE_BOX_NODES nodes (at most
+    COARSE_BOXES), as the function r -> Z E^+ Z^T r with E = Z^T K Z assembled from the
+    cells' stiffnesses. E^+ is the pseudo-inverse: the boxes' motions together hold the
+    whole body's, which no load resists (nothing is held)."""
+    n_nodes = len(points)
+    lo, hi = points.min(0), points.max(0)
+    ext = np.maximum(hi - lo, 1e-300)
+    boxes = int(min(COARSE_BOXES, max(1, n_nodes // COARSE_BOX_NODES)))
+    nx = max(1, int(round(np.sqrt(boxes * ext[0] / ext[1]))))
+    ny = max(1, boxes // nx)
+    ix = np.minimum((nx * (points[:, 0] - lo[0]) / ext[0]).astype(np.int64), nx - 1)
+    iy = np.minimum((ny * (points[:, 1] - lo[1]) / ext[1]).astype(np.int64), ny - 1)
+    box = iy * nx + ix
+    S = nx * ny
+    count = np.maximum(np.bincount(box, minlength=S), 1)
+    centre = np.stack([np.bincount(box, points[:, a], minlength=S) / count for a in (0, 1)], 1)
+    rel = (points - centre[box]) / max(ext[0] / nx, ext[1] / ny)  # rotations of order 1
+    Zn = np.zeros((n_nodes, 2, 3))  # per node and component: the 3 motions of its box
+    Zn[:, 0, 0] = Zn[:, 1, 1] = 1.0
+    Zn[:, 0, 2], Zn[:, 1, 2] = -rel[:, 1], rel[:, 0]
+    nodes = dof[:, ::2] // 2
+    E = np.zeros((3 * S) ** 2)
+    for a in range(3):
+        for b in range(3):
+            M = np.einsum("mdi,mde,mej->mij", Zn[nodes[:, a]],
+                          Ke[:, 2 * a:2 * a + 2, 2 * b:2 * b + 2], Zn[nodes[:, b]])
+            row = 3 * box[nodes[:, a]][:, None, None] + np.arange(3)[None, :, None]
+            col = 3 * box[nodes[:, b]][:, None, None] + np.arange(3)[None, None, :]
+            E += np.bincount((row * (3 * S) + col).ravel(), M.ravel(), minlength=(3 * S) ** 2)
+    E = E.reshape(3 * S, 3 * S)
+    w, V = np.linalg.eigh(0.5 * (E + E.T))
+    keep = w > 1e-10 * w.max()
+    E_plus = (V[:, keep] / w[keep]) @ V[:, keep].T
+
+    def correct(r):
+        q = r.shape[1]
+        rn = r.reshape(n_nodes, 2, q)
+        val = np.einsum("ndj,ndq->njq", Zn, rn).reshape(n_nodes, 3 * q)
+        idx = box[:, None] * (3 * q) + np.arange(3 * q)[None, :]
+        zt = np.bincount(idx.ravel(), val.ravel(), minlength=S * 3 * q).reshape(3 * S, q)
+        y = (E_plus @ zt).reshape(S, 3, q)[box]
+        return np.einsum("ndj,njq->ndq", Zn, y).reshape(2 * n_nodes, q)
+
+    correct.boxes = S
+    return correct
+
+
+def _solve(Ke, dof, f, u0, coarse=None):
+    """u (N, q) with K u = f (N, q), by preconditioned conjugate gradients from u0, the q
+    load cases side by side: Jacobi, plus ``coarse`` (``_coarse``) where given. No node is
+    held: the loads are self-equilibrated (a uniform stress on a closed boundary), so the
+    iterates stay off the rigid motions; a node no stiff cell touches stays at u0."""
     n, q = f.shape
     m, d = dof.shape
     flat = np.repeat(dof.ravel(), q) * q + np.tile(np.arange(q), dof.size)
@@ -278,15 +338,22 @@ def _solve(Ke, dof, f, u0):
             return mask * v
     with np.errstate(divide="ignore"):
         Mi = np.where(free, 1.0 / diag, 0.0)[:, None]
+
+    def precondition(r):
+        if coarse is None:
+            return Mi * r
+        return on_free(Mi * r + coarse(r))
+
     u = u0.copy()
     r = on_free(f - K(u))
-    z = Mi * r
+    z = precondition(r)
     p = z.copy()
     rz = dot(r, z)
     f_free = on_free(f)
     scale = np.sqrt(dot(f_free, f_free))
     scale[scale == 0] = 1.0
-    for _ in range(MAX_ITERATIONS):
+    it = 0
+    for it in range(MAX_ITERATIONS):
         if np.all(np.sqrt(dot(r, r)) <= TOLERANCE * scale):
             break
         Ap = on_free(K(p))
@@ -294,7 +361,8 @@ def _solve(Ke, dof, f, u0):
         alpha = np.divide(rz, pAp, out=np.zeros_like(rz), where=pAp > 0)
         u += alpha * p
         r -= alpha * Ap
-        z = Mi * r
+        z = precondition(r)
         rz, rz_old = dot(r, z), rz
         p = z + np.divide(rz, rz_old, out=np.zeros_like(rz), where=rz_old > 0) * p
+    last_solve.update(iterations=it, boxes=getattr(coarse, "boxes", 0))
     return u
