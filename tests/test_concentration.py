@@ -125,6 +125,25 @@ def test_the_coarse_correction_of_large_meshes_solves_the_same_lattice_in_fewer_
     np.testing.assert_array_equal(cc.concentration(*args), A)
 
 
+def test_the_coarse_correction_of_tetrahedra(monkeypatch):
+    """The same on a prism of tetrahedra (six rigid motions a box): A against the
+    Jacobi CG's to the solver's tolerance, in under half its iterations."""
+    from ti_swdvib.bench import _tet_specimen
+    mesh = _tet_specimen(3000)  # 2,592 tetrahedra, 637 nodes
+    cal = _cal(mesh)
+    args = (mesh.points, mesh.cells, cal.k, cal.l0, cal.lam)
+    A_jacobi = cc.concentration(*args)
+    jacobi = dict(cc.last_solve)
+    monkeypatch.setattr(cc, "COARSE_ABOVE_NODES", 0)
+    monkeypatch.setattr(cc, "COARSE_BOX_NODES", 20)  # 77 -> 31 iterations (measured)
+    A = cc.concentration(*args)
+    coarse = dict(cc.last_solve)
+    assert coarse["boxes"] >= 0.5 * len(mesh.points) / 20
+    assert coarse["iterations"] < 0.5 * jacobi["iterations"], (coarse, jacobi)
+    assert np.abs(A - A_jacobi).max() < 2e-4
+    assert np.abs(A_jacobi - np.eye(6)).max() > 0.05  # there is something to agree on
+
+
 def test_correction_is_kept_per_mesh_and_handed_out_as_a_copy():
     mesh = rectangle(0.03, 0.03, 5e-3)
     cal = _cal(mesh)

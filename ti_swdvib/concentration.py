@@ -39,7 +39,7 @@ TOLERANCE = 1e-5
 #: and the most iterations they take (from the uniform strain of the mean stiffness the
 #: residual is local, so they stop long before: ~150-450 on those meshes)
 MAX_ITERATIONS = 5000
-#: triangle meshes of more nodes than this add a coarse correction to the CG's Jacobi
+#: meshes of more nodes than this add a coarse correction to the CG's Jacobi
 #: preconditioner (``_coarse``): with Jacobi alone the iterations grow with the mesh
 #: (1,428 at 250,000 cells, 67 s), with it they stay near a hundred (114 there, 13 s)
 COARSE_ABOVE_NODES = 20_000
@@ -252,7 +252,7 @@ def concentration(points, cells, k, l0, lam):
         for r, (c, d) in enumerate(pairs):
             H[c, d] = H[d, c] = e0[r]
         u0[:, q] = ((points - points.mean(0)) @ H.T).ravel()
-    coarse = _coarse(Ke, dof, points) if dim == 2 and n > COARSE_ABOVE_NODES else None
+    coarse = _coarse(Ke, dof, points) if n > COARSE_ABOVE_NODES else None
     u = _solve(Ke, dof, f, u0, coarse)
     Ec = B @ u[dof]                                  # (m, S components, S loads)
     Em = np.einsum("m,miq->iq", volume, Ec) / volume.sum()
@@ -260,49 +260,57 @@ def concentration(points, cells, k, l0, lam):
 
 
 def _coarse(Ke, dof, points):
-    """A coarse correction for ``_solve`` on a triangle mesh: the rigid motions (two
-    translations, a rotation) of boxes of about COARSE_BOX_NODES nodes (at most
-    COARSE_BOXES), as the function r -> Z E^+ Z^T r with E = Z^T K Z assembled from the
-    cells' stiffnesses. E^+ is the pseudo-inverse: the boxes' motions together hold the
-    whole body's, which no load resists (nothing is held)."""
-    n_nodes = len(points)
+    """A coarse correction for ``_solve``: the rigid motions (translations and rotations:
+    3 in 2D, 6 in 3D) of boxes of about COARSE_BOX_NODES nodes (at most COARSE_BOXES), as
+    the function r -> Z E^+ Z^T r with E = Z^T K Z assembled from the cells' stiffnesses.
+    E^+ is the pseudo-inverse: the boxes' motions together hold the whole body's, which no
+    load resists (nothing is held)."""
+    n_nodes, dim = points.shape
+    nm = 3 if dim == 2 else 6
     lo, hi = points.min(0), points.max(0)
     ext = np.maximum(hi - lo, 1e-300)
     boxes = int(min(COARSE_BOXES, max(1, n_nodes // COARSE_BOX_NODES)))
-    nx = max(1, int(round(np.sqrt(boxes * ext[0] / ext[1]))))
-    ny = max(1, boxes // nx)
-    ix = np.minimum((nx * (points[:, 0] - lo[0]) / ext[0]).astype(np.int64), nx - 1)
-    iy = np.minimum((ny * (points[:, 1] - lo[1]) / ext[1]).astype(np.int64), ny - 1)
-    box = iy * nx + ix
-    S = nx * ny
+    side = (np.prod(ext) / boxes) ** (1.0 / dim)
+    per_axis = np.maximum(1, np.round(ext / side)).astype(np.int64)
+    index = np.minimum((per_axis * (points - lo) / ext).astype(np.int64), per_axis - 1)
+    box = np.ravel_multi_index(tuple(index.T), tuple(per_axis))
+    S = int(np.prod(per_axis))
     count = np.maximum(np.bincount(box, minlength=S), 1)
-    centre = np.stack([np.bincount(box, points[:, a], minlength=S) / count for a in (0, 1)], 1)
-    rel = (points - centre[box]) / max(ext[0] / nx, ext[1] / ny)  # rotations of order 1
-    Zn = np.zeros((n_nodes, 2, 3))  # per node and component: the 3 motions of its box
-    Zn[:, 0, 0] = Zn[:, 1, 1] = 1.0
-    Zn[:, 0, 2], Zn[:, 1, 2] = -rel[:, 1], rel[:, 0]
-    nodes = dof[:, ::2] // 2
-    E = np.zeros((3 * S) ** 2)
-    for a in range(3):
-        for b in range(3):
+    centre = np.stack([np.bincount(box, points[:, a], minlength=S) / count
+                       for a in range(dim)], 1)
+    rel = (points - centre[box]) / float((ext / per_axis).max())  # rotations of order 1
+    Zn = np.zeros((n_nodes, dim, nm))  # per node and component: the motions of its box
+    for a in range(dim):
+        Zn[:, a, a] = 1.0
+    if dim == 2:
+        Zn[:, 0, 2], Zn[:, 1, 2] = -rel[:, 1], rel[:, 0]
+    else:  # about x, y and z
+        Zn[:, 1, 3], Zn[:, 2, 3] = -rel[:, 2], rel[:, 1]
+        Zn[:, 0, 4], Zn[:, 2, 4] = rel[:, 2], -rel[:, 0]
+        Zn[:, 0, 5], Zn[:, 1, 5] = -rel[:, 1], rel[:, 0]
+    nodes = dof[:, ::dim] // dim
+    N = nm * S
+    E = np.zeros(N * N)
+    for a in range(nodes.shape[1]):
+        for b in range(nodes.shape[1]):
             M = np.einsum("mdi,mde,mej->mij", Zn[nodes[:, a]],
-                          Ke[:, 2 * a:2 * a + 2, 2 * b:2 * b + 2], Zn[nodes[:, b]])
-            row = 3 * box[nodes[:, a]][:, None, None] + np.arange(3)[None, :, None]
-            col = 3 * box[nodes[:, b]][:, None, None] + np.arange(3)[None, None, :]
-            E += np.bincount((row * (3 * S) + col).ravel(), M.ravel(), minlength=(3 * S) ** 2)
-    E = E.reshape(3 * S, 3 * S)
+                          Ke[:, dim * a:dim * a + dim, dim * b:dim * b + dim], Zn[nodes[:, b]])
+            row = nm * box[nodes[:, a]][:, None, None] + np.arange(nm)[None, :, None]
+            col = nm * box[nodes[:, b]][:, None, None] + np.arange(nm)[None, None, :]
+            E += np.bincount((row * N + col).ravel(), M.ravel(), minlength=N * N)
+    E = E.reshape(N, N)
     w, V = np.linalg.eigh(0.5 * (E + E.T))
     keep = w > 1e-10 * w.max()
     E_plus = (V[:, keep] / w[keep]) @ V[:, keep].T
 
     def correct(r):
         q = r.shape[1]
-        rn = r.reshape(n_nodes, 2, q)
-        val = np.einsum("ndj,ndq->njq", Zn, rn).reshape(n_nodes, 3 * q)
-        idx = box[:, None] * (3 * q) + np.arange(3 * q)[None, :]
-        zt = np.bincount(idx.ravel(), val.ravel(), minlength=S * 3 * q).reshape(3 * S, q)
-        y = (E_plus @ zt).reshape(S, 3, q)[box]
-        return np.einsum("ndj,njq->ndq", Zn, y).reshape(2 * n_nodes, q)
+        rn = r.reshape(n_nodes, dim, q)
+        val = np.einsum("ndj,ndq->njq", Zn, rn).reshape(n_nodes, nm * q)
+        idx = box[:, None] * (nm * q) + np.arange(nm * q)[None, :]
+        zt = np.bincount(idx.ravel(), val.ravel(), minlength=S * nm * q).reshape(N, q)
+        y = (E_plus @ zt).reshape(S, nm, q)[box]
+        return np.einsum("ndj,njq->ndq", Zn, y).reshape(dim * n_nodes, q)
 
     correct.boxes = S
     return correct
