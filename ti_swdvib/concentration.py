@@ -166,9 +166,9 @@ _identity = {"on": False}
 def identity_for_timing():
     """Within it ``onset_correction`` hands out identity matrices and solves nothing: for
     the speed bench's large meshes, whose step reads and applies A^-1 the same whatever
-    its values, and whose solve (Jacobi-preconditioned CG, its iterations growing with the
-    mesh: 80 s at 250,000 cells, ~5 min at 926,258 on a 2-core VM) would take most of a
-    GPU machine's time. Never for a run's results."""
+    its values, and whose solve (13 s at 250,000 cells and 81 s at 1,000,000 with the
+    coarse correction on a 2-core VM, growing with the mesh) would take much of a GPU
+    machine's time. Never for a run's results."""
     old = _identity["on"]
     _identity["on"] = True
     try:
