@@ -103,6 +103,24 @@ def test_concentration_of_a_gmsh_mesh_matches_a_dense_solve():
                                np.broadcast_to(Ey, (len(r), 3)), atol=2e-3 * np.abs(Ey).max())
 
 
+def _coarse_against_jacobi(monkeypatch, mesh, cal, box_nodes):
+    """A of the Jacobi CG and of the CG with the coarse correction forced on (boxes of
+    ``box_nodes`` nodes), checked to agree to the solver's tolerance in under half the
+    iterations; returns (A, args of concentration)."""
+    args = (mesh.points, mesh.cells, cal.k, cal.l0, cal.lam)
+    A_jacobi = cc.concentration(*args)
+    jacobi = dict(cc.last_solve)
+    monkeypatch.setattr(cc, "COARSE_ABOVE_NODES", 0)
+    monkeypatch.setattr(cc, "COARSE_BOX_NODES", box_nodes)
+    A = cc.concentration(*args)
+    coarse = dict(cc.last_solve)
+    assert jacobi["boxes"] == 0 and coarse["boxes"] >= 0.5 * len(mesh.points) / box_nodes
+    assert coarse["iterations"] < 0.5 * jacobi["iterations"], (coarse, jacobi)
+    assert np.abs(A - A_jacobi).max() < 2e-4
+    assert np.abs(A_jacobi - np.eye(A.shape[1])).max() > 0.05  # there is something to agree on
+    return A, args
+
+
 def test_the_coarse_correction_of_large_meshes_solves_the_same_lattice_in_fewer_iterations(
         monkeypatch):
     """Above COARSE_ABOVE_NODES the CG adds the rigid motions of boxes of nodes to its
@@ -111,17 +129,8 @@ def test_the_coarse_correction_of_large_meshes_solves_the_same_lattice_in_fewer_
     the solver's tolerance, in under half its iterations; the same bits twice."""
     mesh = rectangle(0.05, 0.1, 4e-3)
     cal = _cal(mesh)
-    args = (mesh.points, mesh.cells, cal.k, cal.l0, cal.lam)
-    A_jacobi = cc.concentration(*args)
-    jacobi = dict(cc.last_solve)
-    monkeypatch.setattr(cc, "COARSE_ABOVE_NODES", 0)
-    monkeypatch.setattr(cc, "COARSE_BOX_NODES", 60)
-    A = cc.concentration(*args)
-    coarse = dict(cc.last_solve)
-    assert jacobi["boxes"] == 0 and coarse["boxes"] >= 0.5 * len(mesh.points) / 60
-    assert coarse["iterations"] < 0.5 * jacobi["iterations"], (coarse, jacobi)
+    A, args = _coarse_against_jacobi(monkeypatch, mesh, cal, 60)
     assert np.abs(A - _dense(mesh, cal)).max() < 1e-3
-    assert np.abs(A - A_jacobi).max() < 2e-4
     np.testing.assert_array_equal(cc.concentration(*args), A)
 
 
@@ -130,18 +139,7 @@ def test_the_coarse_correction_of_tetrahedra(monkeypatch):
     Jacobi CG's to the solver's tolerance, in under half its iterations."""
     from ti_swdvib.bench import _tet_specimen
     mesh = _tet_specimen(3000)  # 2,592 tetrahedra, 637 nodes
-    cal = _cal(mesh)
-    args = (mesh.points, mesh.cells, cal.k, cal.l0, cal.lam)
-    A_jacobi = cc.concentration(*args)
-    jacobi = dict(cc.last_solve)
-    monkeypatch.setattr(cc, "COARSE_ABOVE_NODES", 0)
-    monkeypatch.setattr(cc, "COARSE_BOX_NODES", 20)  # 77 -> 31 iterations (measured)
-    A = cc.concentration(*args)
-    coarse = dict(cc.last_solve)
-    assert coarse["boxes"] >= 0.5 * len(mesh.points) / 20
-    assert coarse["iterations"] < 0.5 * jacobi["iterations"], (coarse, jacobi)
-    assert np.abs(A - A_jacobi).max() < 2e-4
-    assert np.abs(A_jacobi - np.eye(6)).max() > 0.05  # there is something to agree on
+    _coarse_against_jacobi(monkeypatch, mesh, _cal(mesh), 20)  # 77 -> 31 iterations (measured)
 
 
 def test_correction_is_kept_per_mesh_and_handed_out_as_a_copy():

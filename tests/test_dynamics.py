@@ -227,7 +227,7 @@ def _blocked_totals_equal(sim, t):
                                      integ.damping, sim.real)
     finally:
         mp.undo()
-    assert gpu_like.block_cells == 37 and not gpu_like.serial_check
+    assert gpu_like.block_cells == 37 and not gpu_like.serial_small
     assert len(sim.cells) % 37 and len(sim.points) % 37 and len(sim.cells) > 37
     got = []
     for _ in range(2):

@@ -22,6 +22,9 @@ TOTALS = ("stored", "plastic", "fracture", "kinetic", "damping", "external", "br
 #: the bits do not depend on the threads; on a CPU, whose small loops run serial, one block
 #: holds the whole mesh (the sum in index order)
 TOTALS_BLOCK = 1024
+#: the entries of TOTALS summed over cells (the others over nodes)
+CELL_TOTALS = ("stored", "plastic", "fracture", "broken_bonds")
+_CELL_MASK = sum(1 << k for k, name in enumerate(TOTALS) if name in CELL_TOTALS)
 
 
 @ti.data_oriented
@@ -41,7 +44,9 @@ class Verlet:
         self.damping = bool(damping)
         self.real = real
         from . import runtime
-        self.serial_check = runtime.serial_small_loops()
+        # the loops of a history row besides the steps (load path, totals, finiteness
+        # check): serial on a CPU, parallel on a GPU (runtime.serial_small_loops)
+        self.serial_small = runtime.serial_small_loops()
         # load path values of the prescribed groups at t_{n+1} of each step of a batch
         self.buffers = FieldSet({"table": (BATCH, MAX_GROUPS), "totals": len(TOTALS)})
         self.path_buf = self.buffers.add("path_buf", ti.f64, "table")
@@ -50,8 +55,8 @@ class Verlet:
         # Partial sums of the totals, in a tree of their own (the stepping kernels' fields
         # stay as they were, and so do their cached compilations).
         cap_cells, cap_nodes = int(model.capacity["cell"]), int(model.capacity["node"])
-        self.block_cells = max(cap_cells, 1) if self.serial_check else TOTALS_BLOCK
-        self.block_nodes = max(cap_nodes, 1) if self.serial_check else TOTALS_BLOCK
+        self.block_cells = max(cap_cells, 1) if self.serial_small else TOTALS_BLOCK
+        self.block_nodes = max(cap_nodes, 1) if self.serial_small else TOTALS_BLOCK
         rows = max(-(-cap_cells // self.block_cells), -(-cap_nodes // self.block_nodes), 1)
         self.partials = FieldSet({"blocks": (rows, len(TOTALS))})
         self.part = self.partials.add("part", ti.f64, "blocks")
@@ -94,7 +99,7 @@ class Verlet:
         (rows x MAX_GROUPS) into the path buffer: the rows a batch uses, serial on a CPU
         (Taichi's from_numpy of the whole 1024-row table took ~200 us, mostly a parallel
         loop's hand-over)."""
-        ti.loop_config(serialize=self.serial_check)
+        ti.loop_config(serialize=self.serial_small)
         for s in range(rows):
             for g in ti.static(range(MAX_GROUPS)):
                 self.path_buf[s, g] = table[s, g]
@@ -160,7 +165,7 @@ class Verlet:
         the same bits, and a GPU does not run a whole cell-energy pass on one thread."""
         nc, nn = self.n_cells[0], self.n_nodes[0]
         bc, bn = ti.static(self.block_cells), ti.static(self.block_nodes)
-        ti.loop_config(serialize=self.serial_check)
+        ti.loop_config(serialize=self.serial_small)
         for b in range((nc + bc - 1) // bc):
             stored, plastic, frac = ti.f64(0.0), ti.f64(0.0), ti.f64(0.0)
             broken = 0
@@ -179,7 +184,7 @@ class Verlet:
             self.part[b, 1] = plastic
             self.part[b, 2] = frac
             self.part[b, 6] = ti.cast(broken, ti.f64)
-        ti.loop_config(serialize=self.serial_check)
+        ti.loop_config(serialize=self.serial_small)
         for b in range((nn + bn - 1) // bn):
             kinetic, damp, ext = ti.f64(0.0), ti.f64(0.0), ti.f64(0.0)
             for i in range(b * bn, ti.min(b * bn + bn, nn)):
@@ -195,9 +200,9 @@ class Verlet:
             self.part[b, 4] = damp
             self.part[b, 5] = ext
         ti.loop_config(serialize=True)
-        for k in range(ti.static(len(TOTALS))):
+        for k in range(ti.static(len(TOTALS))):  # one serial loop: the blocks in order
             blocks = (nn + bn - 1) // bn
-            if k < 3 or k == 6:
+            if (ti.static(_CELL_MASK) >> k) & 1:
                 blocks = (nc + bc - 1) // bc
             total = ti.f64(0.0)
             for b in range(blocks):
@@ -220,7 +225,7 @@ class Verlet:
         """Index of the first node with a non-finite displacement or velocity, or -1."""
         n = self.n_nodes[0]
         self.bad[0] = n
-        ti.loop_config(serialize=self.serial_check)
+        ti.loop_config(serialize=self.serial_small)
         for i in range(self.n_nodes[0]):
             ok = True
             for d in ti.static(range(self.dim)):
