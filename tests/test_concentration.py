@@ -168,7 +168,8 @@ def test_the_speed_bench_times_large_meshes_without_the_solve(monkeypatch):
     sim = bench._simulation(mesh, MAT, ("angles", "plasticity", "fracture"), "f64", "cpu")
     assert sim.onset_correction and not calls
     assert np.array_equal(sim.cal.onset, np.broadcast_to(np.eye(3), (len(mesh.cells), 3, 3)))
-    assert np.array_equal(sim.model.onset.to_numpy(), sim.cal.onset.reshape(-1, 9))
+    np.testing.assert_array_equal(sim.model.onset.to_numpy().reshape(-1, 3, 3),
+                                  _read_from_bonds(mesh, sim.cal.onset))
     assert not cc._identity["on"]
     real = _cal(mesh).onset
     assert calls and np.abs(real - np.eye(3)).max() > 1e-3
@@ -227,7 +228,41 @@ def test_the_correction_is_compiled_in_only_where_a_run_asks_for_it():
     assert on.onset_correction and not off.onset_correction
     assert "onset" in on._lease.slot.model.fields and "onset" not in off._lease.slot.model.fields
     assert on._lease.slot is not off._lease.slot
-    np.testing.assert_array_equal(on.model.onset.to_numpy().reshape(-1, 3, 3), on.cal.onset)
+    np.testing.assert_array_equal(on.model.onset.to_numpy().reshape(-1, 3, 3),
+                                  _read_from_bonds(mesh, on.cal.onset))
+
+
+def _read_from_bonds(mesh, onset):
+    """What Model.onset holds for triangles: A^-1 T^-1 (forces._corrected_from_bonds)."""
+    from ti_swdvib.cells import bond_projections
+    return onset @ np.linalg.inv(bond_projections(mesh.points[mesh.cells]))
+
+
+def test_triangles_read_their_corrected_strain_from_their_bonds():
+    """A^-1 T^-1 times the bonds' Green strains eps (1 + eps / 2), eps = (l - l0) / l0 as the
+    pass computes them, is A^-1 times the Green strain of the displacement gradient
+    (softening.green_strain's formula), under a large random deformation of every cell."""
+    from ti_swdvib.cells import TRIANGLE
+
+    mesh = rectangle(0.03, 0.03, 5e-3)
+    A_inv = _cal(mesh).onset
+    M = _read_from_bonds(mesh, A_inv)
+    rng = np.random.default_rng(3)
+    X = mesh.points[mesh.cells]
+    x = X + 1e-3 * rng.standard_normal(X.shape)  # strains of order 0.1-1
+    g = []
+    for i, j in TRIANGLE.bond_nodes:
+        L = np.linalg.norm(X[:, j] - X[:, i], axis=1)
+        eps = (np.linalg.norm(x[:, j] - x[:, i], axis=1) - L) / L
+        g.append(eps * (1.0 + 0.5 * eps))
+    from_bonds = np.einsum("mab,mb->ma", M, np.stack(g, 1))
+    D0 = np.stack([X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]], -1)       # columns X1, X2
+    H = np.stack([x[:, 1] - X[:, 1] - (x[:, 0] - X[:, 0]),
+                  x[:, 2] - X[:, 2] - (x[:, 0] - X[:, 0])], -1) @ np.linalg.inv(D0)
+    E = 0.5 * (H + H.transpose(0, 2, 1) + H.transpose(0, 2, 1) @ H)
+    direct = np.einsum("mab,mb->ma", A_inv, np.stack([E[:, 0, 0], E[:, 1, 1], E[:, 0, 1]], 1))
+    assert np.abs(from_bonds).max() > 0.05
+    np.testing.assert_allclose(from_bonds, direct, rtol=0, atol=1e-12 * np.abs(direct).max())
 
 
 def test_tetrahedra_the_same_solve_measures_what_is_not_used():

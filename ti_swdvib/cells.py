@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class CellType:
@@ -125,6 +127,26 @@ TETRAHEDRON = CellType(
 )
 
 CELL_TYPES = {2: TRIANGLE, 3: TETRAHEDRON}
+
+#: the components of a symmetric tensor in the order the passes keep them: (00, 11, 01) in
+#: 2D, (00, 11, 22, 01, 02, 12) in 3D
+TENSOR_PAIRS = {2: ((0, 0), (1, 1), (0, 1)),
+                3: ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))}
+
+
+def bond_projections(X) -> np.ndarray:
+    """(m, NB, S) rows R with R . t = d_e . T . d_e / |d_e|^2 for each bond d_e of cells whose
+    reference nodes are X (m, NV, dim) [m], t the S components of a symmetric tensor T
+    (TENSOR_PAIRS): a bond's strain along it. A cell's NB bonds span the S = NB symmetric
+    tensors, so R is invertible: T from its bonds' strains."""
+    X = np.asarray(X, float)
+    dim = X.shape[-1]
+    rows = []
+    for i, j in CELL_TYPES[dim].bond_nodes:
+        d = X[:, j] - X[:, i]
+        rows.append(np.stack([d[:, a] * d[:, b] * (1 if a == b else 2)
+                              for a, b in TENSOR_PAIRS[dim]], -1) / (d ** 2).sum(-1)[:, None])
+    return np.stack(rows, 1)
 
 
 def for_dim(dim: int) -> CellType:

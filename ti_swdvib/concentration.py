@@ -27,6 +27,7 @@ import hashlib
 
 import numpy as np
 
+from .cells import TENSOR_PAIRS
 from .isotropic import _rotation_gradient
 from .lru import LRU
 
@@ -57,8 +58,7 @@ last_solve = {"iterations": 0, "boxes": 0}
 def _pairs(dim):
     """The strain components (a, b) of a cell's strain vector: (E00, E11, E01) of a
     triangle, (E00, E11, E22, E01, E02, E12) of a tetrahedron."""
-    return ((0, 0), (1, 1), (0, 1)) if dim == 2 else \
-        ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+    return TENSOR_PAIRS[dim]
 
 
 def _vector(T):

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cells import TRIANGLE as CELL
-from .cells import for_dim
+from .cells import bond_projections, for_dim
 from .concentration import _pairs
 
 NV, NB, NC = CELL.NV, CELL.NB, CELL.NC  # nodes, bonds, corners per cell
@@ -183,13 +183,8 @@ def plastic_tensor(X, eps_p):
     bonds have the plastic strains eps_p (m,NB): d_e . P . d_e / |d_e|^2 = eps_p_e (3 bonds
     span the symmetric 2 x 2 tensors, a tetrahedron's 6 the 3 x 3 ones)."""
     dim = X.shape[-1]
-    pairs = [(0, 0), (1, 1)] + ([(0, 1)] if dim == 2 else [(2, 2), (0, 1), (0, 2), (1, 2)])
-    rows = []
-    for i, j in _cell(X).bond_nodes:
-        d = X[:, j] - X[:, i]
-        rows.append(np.stack([d[:, a] * d[:, b] * (1 if a == b else 2) for a, b in pairs], -1)
-                    / (d ** 2).sum(-1)[:, None])
-    p = np.linalg.solve(np.stack(rows, 1), np.asarray(eps_p, float)[..., None])[..., 0]
+    pairs = _pairs(dim)
+    p = np.linalg.solve(bond_projections(X), np.asarray(eps_p, float)[..., None])[..., 0]
     P = np.zeros((len(p), dim, dim))
     for q, (a, b) in enumerate(pairs):
         P[:, a, b] = P[:, b, a] = p[:, q]

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 import taichi as ti
 
+from .cells import bond_projections
+
 
 #: most boundary groups (each with its own load path) a simulation may have
 MAX_GROUPS = 8
@@ -152,7 +154,8 @@ class Model(FieldSet):
         if effects.fracture:
             self.add("eps_f", real, "cell", NB)         # bond failure strain [-]
         if onset_correction:
-            # A^-1 of the lattice's strain concentration (Calibration.onset), row-major
+            # A^-1 of the lattice's strain concentration (Calibration.onset), row-major;
+            # of a triangle A^-1 T^-1 (load: its criteria read it from its bonds' strains)
             S = 3 if d == 2 else 6
             self.add("onset", real, "cell", S * S)
         if effects.angles:
@@ -184,7 +187,12 @@ class Model(FieldSet):
             arrays["eps_f"] = finite(cal.eps_f).astype(npr)
         if "onset" in self.fields:
             S = cal.onset.shape[-1]
-            arrays["onset"] = np.asarray(cal.onset, dtype=npr).reshape(len(cells), S * S)
+            onset = np.asarray(cal.onset, float)
+            if S == 3:
+                # triangles read their corrected strain from their bonds' Green strains:
+                # A^-1 T^-1 (forces._corrected_from_bonds), composed here in f64
+                onset = onset @ np.linalg.inv(bond_projections(points[cells]))
+            arrays["onset"] = onset.astype(npr).reshape(len(cells), S * S)
         if "theta0" in self.fields:
             arrays["theta0"] = cal.theta0.astype(npr)
             lam = np.asarray(cal.lam)

@@ -14,6 +14,7 @@ from .bond import bond_dissipation, bond_update
 from .flow import (along, along_3d, corner_change_3d, rotation, tensor_of, tensor_of_3d,
                    yield_step)
 from .softening import (closure, green_strain, green_strain_3d, rankine, rankine_3d,
+                        rankine_strain,
                         rankine_bound_3d, reference_inverse_3d, softening_factor,
                         width_across)
 
@@ -188,18 +189,19 @@ class ForcePass:
             return green_strain_3d(Gi, ur)
 
     @ti.func
-    def _corrected(self, c, E):
-        """The strain E of cell c as its criteria read it: with the onset correction
-        (triangles), A^-1 E with A the lattice's strain concentration in the cell
-        (Model.onset), so what the lattice's own anisotropy adds does not make it yield or
-        soften early; else E. Tetrahedra: _read_3d."""
-        out = E
-        if ti.static(self.onset_correction and self.dim == 2):
-            M = self.onset[c]
-            out = ti.Vector([M[0] * E[0] + M[1] * E[1] + M[2] * E[2],
-                             M[3] * E[0] + M[4] * E[1] + M[5] * E[2],
-                             M[6] * E[0] + M[7] * E[1] + M[8] * E[2]])
-        return out
+    def _corrected_from_bonds(self, c, eps):
+        """The strain of triangle c as its criteria read it with the onset correction,
+        A^-1 E with A the lattice's strain concentration in the cell (Model.onset), so what
+        the lattice's own anisotropy adds does not make it yield or soften early; from its
+        bonds' strains eps (NB) [-]. Their Green strains eps (1 + eps / 2) are d.E.d / |d|^2
+        along each bond d, so E = T^-1 (those), and the onset field holds A^-1 T^-1
+        (Model.load): one 3 x 3 product in place of the Green strain from the displacement
+        gradient (a division) and A^-1 E. Tetrahedra: _read_3d."""
+        M = self.onset[c]
+        g = ti.Vector([eps[e] * (1.0 + 0.5 * eps[e]) for e in ti.static(range(self.NB))])
+        return ti.Vector([M[0] * g[0] + M[1] * g[1] + M[2] * g[2],
+                          M[3] * g[0] + M[4] * g[1] + M[5] * g[2],
+                          M[6] * g[0] + M[7] * g[1] + M[8] * g[2]])
 
     @ti.func
     def _read_3d(self, c, E, floor, yielded):
@@ -263,10 +265,13 @@ class ForcePass:
     def _rankine_past(self, E, floor):
         """_rankine(E) where its equivalent strain may pass ``floor``; elsewhere (an upper
         bound of it, at most floor; no direction). The decisions taken on it are the same,
-        and tetrahedra, most of which are far below every threshold, skip the eigen solve."""
+        and tetrahedra, most of which are far below every threshold, skip the eigen solve;
+        triangles the direction (their equivalent strain is exact either way)."""
         k, n = 0.0 * floor, ti.Vector.zero(self.real, self.dim)
         if ti.static(self.dim == 2):
-            k, n = self._rankine(E)
+            k = rankine_strain(E[0], E[1], E[2], self._c("c_tr"), self._c("c_1"))
+            if k > floor:
+                k, n = self._rankine(E)
         else:
             k = rankine_bound_3d(E, self._c("c_tr"), self._c("c_1"))
             if k > floor:
@@ -338,7 +343,10 @@ class ForcePass:
         k, n = k_total, n_total
         if yielded:
             k, n = self._rankine(E - P)
-        gam = self.gamma_p[c]
+        # a cell that has not yielded has not hardened (gamma_p 0): 8 B a cell-step less
+        gam = 0.0 * k
+        if yielded:
+            gam = self.gamma_p[c]
         dg = yield_step(k, gam, self._c("eps_y"), self._c("h_p"), self._c("c_tr"),
                         self._c("c_1"))
         out = ep
@@ -369,7 +377,7 @@ class ForcePass:
         return out, gam + dg, dg, work, dthp_out
 
     @ti.func
-    def _softening(self, c, alive, Xr, ur, Gi, yielded, update: ti.template()):
+    def _softening(self, c, alive, Xr, ur, Gi, eps, yielded, update: ti.template()):
         """Cell softening state of cell c: (1 - D now, 1 - D before this pass, kappa,
         whether kappa grew, alive with the softening bit, and with ``update`` the
         equivalent strain now, its principal direction and the Green strain tensor; Gi:
@@ -397,8 +405,11 @@ class ForcePass:
                     floor = ti.min(floor, self._c("eps_y"))
                 if ti.static(self.onset_correction and self.dim == 3):
                     E, k_now, n, fw = self._read_3d(c, self._green(Xr, ur, Gi), floor, yielded)
+                elif ti.static(self.onset_correction):
+                    E = self._corrected_from_bonds(c, eps)
+                    k_now, n = self._rankine_past(E, floor)
                 else:
-                    E = self._corrected(c, self._green(Xr, ur, Gi))
+                    E = self._green(Xr, ur, Gi)
                     k_now, n = self._rankine_past(E, floor)
                 if k_now > self._c("kappa0") and k_now > kap_old:
                     kap = k_now
@@ -467,7 +478,7 @@ class ForcePass:
                     yielded = True
         if ti.static(self.cell_softening):
             om, om_old, kap, grew, alive, k_now, n_now, E = self._softening(c, alive, Xr, ur, Gi,
-                                                                             yielded, update)
+                                                                             eps, yielded, update)
             frozen = (alive & ti.static(self.softening_bit)) != 0
             failed = (alive & ti.static((1 << self.NB) - 1)) == 0
         # cell flow: the cell yields as a whole until it starts to soften (then its plastic
@@ -669,7 +680,7 @@ class ForcePass:
         failed = False
         if ti.static(self.cell_softening):
             o, o_old, kap, grew, alive, k_, n_, E_ = self._softening(c, alive, Xr, ur, Gi,
-                                                                     False, False)
+                                                                     eps, False, False)
             om = ti.cast(o, ti.f64)
             failed = (alive & ti.static((1 << self.NB) - 1)) == 0
         stored = ti.f64(0.0)
