@@ -4,6 +4,7 @@ import math
 import numpy as np
 
 from ti_swdvib.mesh import Mesh
+from ti_swdvib.state import onset_applied
 
 
 def tensor_cells(nx, ny):
@@ -102,7 +103,7 @@ def load_softening_case(sim, eps_p, alive, rng):
     soft = {"kappa": np.where(alive & bit != 0, k0 * rng.uniform(1, 3, m), 0.0),
             "kappa_f": k0 * rng.uniform(1, 6, m), "w0": rng.uniform(0, 1e-3, m),
             "kappa0": k0, "s0": cal.s0, "band": cal.band, "c_tr": cal.c_tr, "c_1": cal.c_1,
-            "onset": cal.onset}
+            "onset": None if cal.onset is None else onset_applied(sim.points, sim.cells, cal.onset)}
     u = 8e-3 * 1e-2 * rng.normal(size=sim.points.shape)  # strains across all branches
     S = sim.state
     S.eps_p.from_numpy(eps_p)

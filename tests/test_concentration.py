@@ -233,20 +233,29 @@ def test_the_correction_is_compiled_in_only_where_a_run_asks_for_it():
 
 
 def _read_from_bonds(mesh, onset):
-    """What Model.onset holds for triangles: A^-1 T^-1 (forces._corrected_from_bonds)."""
+    """What Model.onset holds for triangles: A^-1 T^-1 (forces._corrected_from_bonds), in
+    f32 at any precision."""
     from ti_swdvib.cells import bond_projections
-    return onset @ np.linalg.inv(bond_projections(mesh.points[mesh.cells]))
+    from ti_swdvib.state import onset_stored
+    M = onset_stored(mesh.points, mesh.cells, onset)
+    assert M.dtype == np.float32
+    np.testing.assert_allclose(M @ bond_projections(mesh.points[mesh.cells]), onset, rtol=0,
+                               atol=1e-6 * np.abs(onset).max())
+    return M
 
 
 def test_triangles_read_their_corrected_strain_from_their_bonds():
     """A^-1 T^-1 times the bonds' Green strains eps (1 + eps / 2), eps = (l - l0) / l0 as the
     pass computes them, is A^-1 times the Green strain of the displacement gradient
-    (softening.green_strain's formula), under a large random deformation of every cell."""
+    (softening.green_strain's formula), under a large random deformation of every cell: to
+    rounding in f64, to 1e-6 with the f32 copy Model.onset holds."""
     from ti_swdvib.cells import TRIANGLE
 
     mesh = rectangle(0.03, 0.03, 5e-3)
+    from ti_swdvib.cells import bond_projections
     A_inv = _cal(mesh).onset
-    M = _read_from_bonds(mesh, A_inv)
+    M32 = _read_from_bonds(mesh, A_inv)
+    M = A_inv @ np.linalg.inv(bond_projections(mesh.points[mesh.cells]))  # in f64
     rng = np.random.default_rng(3)
     X = mesh.points[mesh.cells]
     x = X + 1e-3 * rng.standard_normal(X.shape)  # strains of order 0.1-1
@@ -263,6 +272,9 @@ def test_triangles_read_their_corrected_strain_from_their_bonds():
     direct = np.einsum("mab,mb->ma", A_inv, np.stack([E[:, 0, 0], E[:, 1, 1], E[:, 0, 1]], 1))
     assert np.abs(from_bonds).max() > 0.05
     np.testing.assert_allclose(from_bonds, direct, rtol=0, atol=1e-12 * np.abs(direct).max())
+    # the field's f32 copy: within its rounding (A itself is good to ~2e-4)
+    stored = np.einsum("mab,mb->ma", M32.astype(float), np.stack(g, 1))
+    np.testing.assert_allclose(stored, direct, rtol=0, atol=1e-6 * np.abs(direct).max())
 
 
 def test_tetrahedra_the_same_solve_measures_what_is_not_used():

@@ -8,6 +8,7 @@ import pytest
 from ti_swdvib import InputError, Material, load_scene, reference as ref
 from ti_swdvib.material import calibrate, uniaxial_peak, uniaxial_response, uniaxial_strength
 from ti_swdvib.simulation import Simulation
+from ti_swdvib.state import onset_applied
 
 ROCK = dict(E=5.17e9, nu=0.2, rho=2700.0, eps_y=5.1e-4, eps_b=8.67e-4, alpha=0.2, G_F=20.0)
 
@@ -114,7 +115,9 @@ def test_one_cell_softens_once_dissipates_its_energy_and_matches_the_reference()
     soft = {"kappa": np.zeros(1), "kappa_f": np.zeros(1), "w0": np.zeros(1),
             "kappa0": cal.kappa0, "s0": cal.s0, "band": cal.band, "c_tr": cal.c_tr,
             "c_1": cal.c_1, "cell_flow": cal.cell_flow, "h_p": cal.h_p,
-            "gamma_p": np.zeros(1), "w_plastic": np.zeros(1)}
+            "gamma_p": np.zeros(1), "w_plastic": np.zeros(1),
+            # the A^-1 the pass applies (Model.onset's f32 copy; one cell: ~I)
+            "onset": onset_applied(pts, cells, cal.onset)}
     assert cal.cell_flow and sim.cell_flow  # the default: the cell yields as a whole
     released = 0.0
     for i, e in enumerate(strains):

@@ -39,8 +39,9 @@ def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5,
     own (``bond_softening``: regularization "paper"), eps_p 3 r read + written
     (plasticity or fracture), lambda 3 r (angles: one stiffness per corner, the isotropic
     fit) and theta0 3 r (fracture, where corners fail on their own past eps_theta:
-    ``corner_limit``), and the onset correction A^-1 9 r (``onset_correction``: triangles
-    that soften as a whole with onset "corrected", Model.onset). Gather (per cell, 3 corner slots): entries
+    ``corner_limit``), and the onset correction A^-1 T^-1 9 x 4 (``onset_correction``:
+    triangles that soften as a whole with onset "corrected", Model.onset, f32 at any
+    precision). Gather (per cell, 3 corner slots): entries
     12 + slot forces 6 r, plus per node offsets 4 and force 2 r written. Kick-drift (per
     node): u, v, f read, u, v written (10 r), mass 1 r, boundary kind 8.
     The ~0.5 nodes per cell of a large triangle mesh convert node traffic to per cell.
@@ -49,7 +50,7 @@ def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5,
     names = set(effects)
     cell = 12 + 12 * r + 6 * r + 6 * r + 4
     if "fracture" in names:
-        cell += 4 + (3 * r if bond_softening else 0) + (9 * r if onset_correction else 0)
+        cell += 4 + (3 * r if bond_softening else 0) + (9 * 4 if onset_correction else 0)
     if names & {"plasticity", "fracture"}:
         cell += 6 * r
     if "angles" in names:

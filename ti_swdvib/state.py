@@ -14,6 +14,26 @@ import taichi as ti
 from .cells import bond_projections
 
 
+def onset_stored(points, cells, onset) -> np.ndarray:
+    """(m, S, S) what Model.onset holds for the cells' A^-1 (``onset``, Calibration.onset):
+    a triangle's A^-1 T^-1 (its criteria read its strain from its bonds' Green strains,
+    forces._corrected_from_bonds; composed in f64), a tetrahedron's A^-1; f32 at any
+    precision."""
+    onset = np.asarray(onset, float)
+    if onset.shape[-1] == 3:
+        onset = onset @ np.linalg.inv(bond_projections(np.asarray(points)[cells]))
+    return onset.astype(np.float32)
+
+
+def onset_applied(points, cells, onset) -> np.ndarray:
+    """(m, S, S) f64: the A^-1 the passes apply, onset_stored's with a triangle's T^-1 taken
+    back out (what the numpy reference must read to match them to rounding)."""
+    M = onset_stored(points, cells, onset).astype(float)
+    if M.shape[-1] == 3:
+        M = M @ bond_projections(np.asarray(points)[cells])
+    return M
+
+
 #: most boundary groups (each with its own load path) a simulation may have
 MAX_GROUPS = 8
 FREE, PRESCRIBED = 0, 1
@@ -155,9 +175,11 @@ class Model(FieldSet):
             self.add("eps_f", real, "cell", NB)         # bond failure strain [-]
         if onset_correction:
             # A^-1 of the lattice's strain concentration (Calibration.onset), row-major;
-            # of a triangle A^-1 T^-1 (load: its criteria read it from its bonds' strains)
+            # of a triangle A^-1 T^-1 (load: its criteria read it from its bonds' strains).
+            # f32 at any precision: the solve gives A to ~2e-4 (concentration.TOLERANCE),
+            # f32 rounds it to 6e-8, and f64 runs move 36 B a cell-step less
             S = 3 if d == 2 else 6
-            self.add("onset", real, "cell", S * S)
+            self.add("onset", ti.f32, "cell", S * S)
         if effects.angles:
             self.add("theta0", real, "cell", NC)        # corner reference angle [rad]
             # corner stiffness [J/rad^2]: per corner (NL = NC) or per cell (NL = 1)
@@ -187,12 +209,7 @@ class Model(FieldSet):
             arrays["eps_f"] = finite(cal.eps_f).astype(npr)
         if "onset" in self.fields:
             S = cal.onset.shape[-1]
-            onset = np.asarray(cal.onset, float)
-            if S == 3:
-                # triangles read their corrected strain from their bonds' Green strains:
-                # A^-1 T^-1 (forces._corrected_from_bonds), composed here in f64
-                onset = onset @ np.linalg.inv(bond_projections(points[cells]))
-            arrays["onset"] = onset.astype(npr).reshape(len(cells), S * S)
+            arrays["onset"] = onset_stored(points, cells, cal.onset).reshape(len(cells), S * S)
         if "theta0" in self.fields:
             arrays["theta0"] = cal.theta0.astype(npr)
             lam = np.asarray(cal.lam)

@@ -196,8 +196,9 @@ class ForcePass:
         bonds' strains eps (NB) [-]. Their Green strains eps (1 + eps / 2) are d.E.d / |d|^2
         along each bond d, so E = T^-1 (those), and the onset field holds A^-1 T^-1
         (Model.load): one 3 x 3 product in place of the Green strain from the displacement
-        gradient (a division) and A^-1 E. Tetrahedra: _read_3d."""
-        M = self.onset[c]
+        gradient (a division) and A^-1 E; the field is f32 (Model), the product in the
+        run's precision. Tetrahedra: _read_3d."""
+        M = ti.cast(self.onset[c], self.real)
         g = ti.Vector([eps[e] * (1.0 + 0.5 * eps[e]) for e in ti.static(range(self.NB))])
         return ti.Vector([M[0] * g[0] + M[1] * g[1] + M[2] * g[2],
                           M[3] * g[0] + M[4] * g[1] + M[5] * g[2],
@@ -224,7 +225,7 @@ class ForcePass:
         # below floor on its own strain the smaller of the two is too: A^-1 is loaded only
         # for the cells near a threshold and the yielded ones (36 numbers a cell)
         if yielded or kl > floor:
-            M = self.onset[c]
+            M = ti.cast(self.onset[c], self.real)  # stored in f32 (Model)
             v = ti.Vector([E[0, 0], E[1, 1], E[2, 2], E[0, 1], E[0, 2], E[1, 2]])
             w = ti.Vector.zero(self.real, 6)
             for r in ti.static(range(6)):
