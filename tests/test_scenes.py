@@ -97,12 +97,15 @@ def test_precracked_plate_residual_strain_matches_the_bonds():
     assert s["energy_balance_error"] < 0.02
 
 
-@pytest.mark.parametrize("notch_tip, pin", [("round", 114713.0), ("square", 135198.2)])
+@pytest.mark.parametrize("notch_tip, pin", [("round", 114676.4), ("square", 135198.2)])
 def test_three_point_bending_case2_coarse(notch_tip, pin):
     """Measured, regularization cell; the round notch is the default, its half circle in 8
-    segments (114708.4 N before stop 16, when the criteria began to read the strain from
-    the bonds' Green strains: the same strain, rounded otherwise; 103341.6 N with the arc
-    meshed at h_tip, as before;
+    segments (114708.4 N before stop 16, 114713.0 N once the criteria read the strain from
+    the bonds' Green strains, the same strain rounded otherwise, 114676.4 N with A^-1 T^-1
+    kept in f32: this beam's crack grows dynamically over the last samples before its
+    snap, where a rounding-level change in when one cell starts to soften is amplified,
+    -1.1 % in the load two samples before the peak; the bench's Case II beam at h_tip
+    0.6 mm moved by 4e-11; 103341.6 N with the arc meshed at h_tip, as before;
     with onset "local" then: 122669.3 N round, 127955.6 N square; square: 132935 N with the
     Cauchy-Born calibration and bond flow)."""
     run = load_scene("three_point_bending", case=2, h=10e-3, h_tip=0.6e-3, drop=0.7, quiet=True,
