@@ -25,6 +25,8 @@ TOTALS_BLOCK = 1024
 #: the entries of TOTALS summed over cells (the others over nodes)
 CELL_TOTALS = ("stored", "plastic", "fracture", "broken_bonds")
 _CELL_MASK = sum(1 << k for k, name in enumerate(TOTALS) if name in CELL_TOTALS)
+#: each total's column in the partial sums (its index in TOTALS)
+_COLUMN = {name: k for k, name in enumerate(TOTALS)}
 
 
 @ti.data_oriented
@@ -180,10 +182,10 @@ class Verlet:
                 while dead != 0:
                     broken += dead & 1
                     dead >>= 1
-            self.part[b, 0] = stored
-            self.part[b, 1] = plastic
-            self.part[b, 2] = frac
-            self.part[b, 6] = ti.cast(broken, ti.f64)
+            self.part[b, ti.static(_COLUMN["stored"])] = stored
+            self.part[b, ti.static(_COLUMN["plastic"])] = plastic
+            self.part[b, ti.static(_COLUMN["fracture"])] = frac
+            self.part[b, ti.static(_COLUMN["broken_bonds"])] = ti.cast(broken, ti.f64)
         ti.loop_config(serialize=self.serial_small)
         for b in range((nn + bn - 1) // bn):
             kinetic, damp, ext = ti.f64(0.0), ti.f64(0.0), ti.f64(0.0)
@@ -196,9 +198,9 @@ class Verlet:
                         kinetic += 0.5 * m * vm * vp
                 damp += self.w_damp[i]
                 ext += self.w_ext[i]
-            self.part[b, 3] = kinetic
-            self.part[b, 4] = damp
-            self.part[b, 5] = ext
+            self.part[b, ti.static(_COLUMN["kinetic"])] = kinetic
+            self.part[b, ti.static(_COLUMN["damping"])] = damp
+            self.part[b, ti.static(_COLUMN["external"])] = ext
         ti.loop_config(serialize=True)
         for k in range(ti.static(len(TOTALS))):  # one serial loop: the blocks in order
             blocks = (nn + bn - 1) // bn

@@ -270,7 +270,7 @@ class ForcePass:
         triangles the direction (their equivalent strain is exact either way)."""
         k, n = 0.0 * floor, ti.Vector.zero(self.real, self.dim)
         if ti.static(self.dim == 2):
-            k = rankine_strain(E[0], E[1], E[2], self._c("c_tr"), self._c("c_1"))
+            k, E1 = rankine_strain(E[0], E[1], E[2], self._c("c_tr"), self._c("c_1"))
             if k > floor:
                 k, n = self._rankine(E)
         else:
@@ -406,11 +406,11 @@ class ForcePass:
                     floor = ti.min(floor, self._c("eps_y"))
                 if ti.static(self.onset_correction and self.dim == 3):
                     E, k_now, n, fw = self._read_3d(c, self._green(Xr, ur, Gi), floor, yielded)
-                elif ti.static(self.onset_correction):
-                    E = self._corrected_from_bonds(c, eps)
-                    k_now, n = self._rankine_past(E, floor)
                 else:
-                    E = self._green(Xr, ur, Gi)
+                    if ti.static(self.onset_correction):
+                        E = self._corrected_from_bonds(c, eps)
+                    else:
+                        E = self._green(Xr, ur, Gi)
                     k_now, n = self._rankine_past(E, floor)
                 if k_now > self._c("kappa0") and k_now > kap_old:
                     kap = k_now

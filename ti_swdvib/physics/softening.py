@@ -29,21 +29,14 @@ def green_strain(Xr, ur):
 
 
 @ti.func
-def _rankine_strain(E00, E11, E01, c_tr, c_1):
-    """rankine's equivalent strain and E1, without the eigenvector."""
+def rankine_strain(E00, E11, E01, c_tr, c_1):
+    """(rankine's equivalent strain [-], the largest principal strain E1 [-]), to the same
+    bits, without the eigenvector (one square root and a division fewer)."""
     half = 0.5 * (E00 - E11)
     r = ti.sqrt(half * half + E01 * E01)
     tr = E00 + E11
     E1 = 0.5 * tr + r
     return c_tr * tr + c_1 * E1, E1
-
-
-@ti.func
-def rankine_strain(E00, E11, E01, c_tr, c_1):
-    """rankine's equivalent strain [-] alone, to the same bits (no eigenvector: one square
-    root and a division fewer)."""
-    kappa, E1 = _rankine_strain(E00, E11, E01, c_tr, c_1)
-    return kappa
 
 
 @ti.func
@@ -53,7 +46,7 @@ def rankine(E00, E11, E01, c_tr, c_1):
     to E, over E' (Rankine in strain units), with c_tr = (K2 - mu) / E', c_1 = 2 mu / E'.
     Uniaxial tension gives the axial strain; compression with free or constrained sides
     gives <= 0. Of the cell's Green strain (green_strain): the onset of its softening."""
-    kappa, E1 = _rankine_strain(E00, E11, E01, c_tr, c_1)
+    kappa, E1 = rankine_strain(E00, E11, E01, c_tr, c_1)
     # eigenvector of E1: the larger of (E1 - E11, E01) and (E01, E1 - E00)
     v = ti.Vector([E1 - E11, E01])
     w = ti.Vector([E01, E1 - E00])
