@@ -5,6 +5,10 @@ The kill points are steps, not wall-clock times: the runner sends itself the sig
 first history sample at or after step N when TI_SWDVIB_SIGNAL_AT="KILL@N" / "INT@N"
 (ti_swdvib.runner.SceneRun), after that sample's row and before its checkpoint. The
 reference run takes 13376 steps (samples every 64, checkpoints at 1536, 3072, 4608, ...).
+The four first runs (the reference, a second one, the killed and the interrupted) start
+together, and each stopped run's resume as soon as it has stopped (``runs``): each steps on
+one core in serial batches and none depends on another's timing, so two cores take them in
+about half the time one after the other would.
 """
 import json
 import os
@@ -82,46 +86,70 @@ def _assert_same_run(out, reference):
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ref") / "run"
-    code, err = _done(_cli(*ARGS, "--out", str(out)))
+def runs(tmp_path_factory):
+    """The four first runs, started at once, and the resumes of the two that stop, each
+    started as soon as its run has stopped: name -> dict(out=folder, proc=Popen; the
+    stopped ones also code, err, ckpts and summary (None or its text) as the run left
+    them, read before their resume (``resume``: its Popen) changes the folder)."""
+    tmp = tmp_path_factory.mktemp("runs")
+    signals = {"ref": None, "again": None, "kill": f"KILL@{KILL_AT}", "int": f"INT@{INT_AT}"}
+    runs = {name: dict(out=tmp / name, proc=_cli(*ARGS, "--out", str(tmp / name), signal_at=at))
+            for name, at in signals.items()}
+    try:
+        for name in ("kill", "int"):
+            r = runs[name]
+            r["code"], r["err"] = _done(r["proc"])
+            r["ckpts"] = _ckpt_steps(r["out"])
+            summary = r["out"] / "summary.json"
+            r["summary"] = summary.read_text() if summary.exists() else None
+            r["resume"] = _cli("resume", str(r["out"]), "--quiet")
+        yield runs
+    finally:
+        for r in runs.values():  # a failed test leaves none behind
+            for p in (r["proc"], r.get("resume")):
+                if p is not None and p.poll() is None:
+                    p.kill()
+                    p.wait()
+
+
+@pytest.fixture(scope="module")
+def reference(runs):
+    out = runs["ref"]["out"]
+    code, err = _done(runs["ref"]["proc"])
     assert code == 0, err
     assert json.loads((out / "summary.json").read_text())["steps"] > 2 * INT_AT  # long enough
     return out
 
 
-def test_sigkill_then_resume_is_bitwise_equal(reference, tmp_path):
-    out = tmp_path / "run"
-    code, err = _done(_cli(*ARGS, "--out", str(out), signal_at=f"KILL@{KILL_AT}"))
-    assert code == -signal.SIGKILL, (code, err)
-    assert not (out / "summary.json").exists()  # a killed run never looks complete
+def test_sigkill_then_resume_is_bitwise_equal(reference, runs):
+    r = runs["kill"]
+    assert r["code"] == -signal.SIGKILL, (r["code"], r["err"])
+    assert r["summary"] is None  # a killed run never looks complete
     kill = _sample_step(reference, KILL_AT)
     kept = _periodic_checkpoints(reference, kill)[-2:]  # the last two are kept
-    assert _ckpt_steps(out) == kept and len(kept) == 2, (_ckpt_steps(out), kept)
+    assert r["ckpts"] == kept and len(kept) == 2, (r["ckpts"], kept)
     assert kill > kept[-1]  # the steps after the last checkpoint are lost: rerun on resume
-    code, err = _done(_cli("resume", str(out), "--quiet"))
+    code, err = _done(r["resume"])
     assert code == 0, err
-    _assert_same_run(out, reference)
+    _assert_same_run(r["out"], reference)
 
 
-def test_two_runs_are_bitwise_equal(reference, tmp_path):
-    out = tmp_path / "again"
-    code, err = _done(_cli(*ARGS, "--out", str(out)))
+def test_two_runs_are_bitwise_equal(reference, runs):
+    code, err = _done(runs["again"]["proc"])
     assert code == 0, err
-    _assert_same_run(out, reference)
+    _assert_same_run(runs["again"]["out"], reference)
 
 
-def test_ctrl_c_stops_with_checkpoint_and_summary(reference, tmp_path):
-    out = tmp_path / "int"
-    code, err = _done(_cli(*ARGS, "--out", str(out), signal_at=f"INT@{INT_AT}"), timeout=120)
-    assert code == 130, (code, err)
-    s = json.loads((out / "summary.json").read_text())
+def test_ctrl_c_stops_with_checkpoint_and_summary(reference, runs):
+    r = runs["int"]
+    assert r["code"] == 130, (r["code"], r["err"])
+    s = json.loads(r["summary"])
     step = _sample_step(reference, INT_AT)
     assert s["status"] == "interrupted" and s["steps"] == step
     assert s["stop_reason"] == f"interrupted by the user; checkpoint at step {step}"
     # the last periodic checkpoint and Ctrl-C's (two are kept)
-    assert _ckpt_steps(out) == sorted(set(_periodic_checkpoints(reference, step)[-1:] + [step]))
+    assert r["ckpts"] == sorted(set(_periodic_checkpoints(reference, step)[-1:] + [step]))
     # and it resumes from the Ctrl-C checkpoint to the uninterrupted run's result
-    code, err = _done(_cli("resume", str(out), "--quiet"))
+    code, err = _done(r["resume"])
     assert code == 0, err
-    _assert_same_run(out, reference)
+    _assert_same_run(r["out"], reference)

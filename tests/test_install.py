@@ -48,6 +48,22 @@ def _run(cmd, cwd, timeout=300, env=None):
     return p.stdout
 
 
+def _run_together(cmds, cwd, timeout=300, env=None):
+    """_run of each command of ``cmds``, all started at once; their stdouts, in order."""
+    procs = [subprocess.Popen([str(c) for c in cmd], cwd=cwd, env=env, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE) for cmd in cmds]
+    try:
+        outs = [p.communicate(timeout=timeout) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    for cmd, p, (out, err) in zip(cmds, procs, outs):
+        assert p.returncode == 0, f"{' '.join(map(str, cmd))}\nstdout:\n{out}\nstderr:\n{err}"
+    return [out for out, _ in outs]
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     why = _can_build_offline()
@@ -93,17 +109,20 @@ def test_wheel_ships_the_scenes(installed):
 def test_installed_cli_lists_and_runs_scenes(installed):
     cli = installed["venv"] / "bin" / "ti-swdvib"
     work, env = installed["work"], installed["env"]
-    listing = _run([cli, "scenes"], cwd=work, env=env)
+    # a user's own scene file, by path
+    shutil.copy(ROOT / "scenes" / "uniaxial_tension.py", work / "my_strip.py")
+    # three commands that do not depend on each other, started together (each steps on one
+    # core; two cores take them in about half the time)
+    listing, _, _ = _run_together(
+        [[cli, "scenes"],
+         [cli, "run", "rock_tension", "--set", "h=4e-3", "--set", "h_tip=1.5e-3", "--quiet",
+          "--out", "rt"],
+         [cli, "run", "my_strip.py", "--set", "h=8e-3", "--set", "t_max=2e-5", "--quiet",
+          "--out", "mine"]], cwd=work, env=env)
     for s in SCENES:
         assert f"\n{s}: " in "\n" + listing, listing
-    _run([cli, "run", "rock_tension", "--set", "h=4e-3", "--set", "h_tip=1.5e-3", "--quiet",
-          "--out", "rt"], cwd=work, env=env)
     s = json.loads((work / "rt" / "summary.json").read_text())
     assert s["status"] == "complete" and s["peak_stress"] > 1e6
     assert (work / "rt" / "final.png").is_file()
-    # a user's own scene file, by path
-    shutil.copy(ROOT / "scenes" / "uniaxial_tension.py", work / "my_strip.py")
-    _run([cli, "run", "my_strip.py", "--set", "h=8e-3", "--set", "t_max=2e-5", "--quiet",
-          "--out", "mine"], cwd=work, env=env)
     s = json.loads((work / "mine" / "summary.json").read_text())
     assert s["status"] == "complete" and s["steps"] > 0

@@ -264,3 +264,27 @@ def test_views_move_only_the_mesh_entries():
     assert eps.to_numpy().shape == (40, 3) and (eps.to_numpy() == 2.5e-4).all()
     with pytest.raises(ValueError, match="shape"):
         eps.from_numpy(np.zeros((40, 2)))
+
+
+def test_the_kernel_cache_keeps_what_the_package_compiles(monkeypatch):
+    """Taichi's kernel cache drops the least recently used quarter whenever it has passed
+    its size limit and a runtime ends (Taichi's default limit, 100 MB, is below what the
+    default test suite alone compiles to, ~116 MB): the runtime is started with
+    runtime.CACHE_MB (1 GiB) instead, TI_SWDVIB_CACHE_MB [MiB] sets another, and a value
+    that is not a size in range is a one-line error naming the variable."""
+    import taichi as ti
+    from ti_swdvib import runtime
+    from ti_swdvib.errors import InputError
+
+    monkeypatch.delenv("TI_SWDVIB_CACHE_MB", raising=False)
+    runtime.ensure("cpu", "f64")
+    cfg = ti.lang.impl.current_cfg()
+    assert cfg.offline_cache and cfg.offline_cache_cleaning_policy == "lru"
+    assert cfg.offline_cache_max_size_of_files == runtime.cache_bytes() == 1024 * 2 ** 20
+    monkeypatch.setenv("TI_SWDVIB_CACHE_MB", "300")
+    assert runtime.cache_bytes() == 300 * 2 ** 20
+    for bad in ("lots", "0", "-5", "2048", "nan", "inf"):
+        monkeypatch.setenv("TI_SWDVIB_CACHE_MB", bad)
+        with pytest.raises(InputError, match=r"^TI_SWDVIB_CACHE_MB: must be a number of MiB "
+                                             r"from 1 to below 2048"):
+            runtime.cache_bytes()

@@ -194,7 +194,7 @@ def test_zipped_cases_run_with_their_parameters(tmp_path, capsys):
     out = tmp_path / "zip"
     argv = ["sweep", "uniaxial_tension", "--zip", "eps_y=2e-4,3e-4", "eps_b=2.2e-3,2.3e-3",
             "--grid", "alpha=0.2", "--set", "h=8e-3", "--set", "strain_max=4e-4",
-            "--workers", "1", "--quiet", "--out", str(out)]
+            "--workers", "2", "--quiet", "--out", str(out)]
     assert _cli(argv) == 0
     table = read_results(out / "results.csv")
     assert [t["case"] for t in table] == ["alpha=0.2_eps_y=0.0002_eps_b=0.0022",

@@ -19,6 +19,29 @@ _current = {"key": None, "epoch": 0}
 #: compiled out and the same effect made inert then agree to round-off (~1e-15), not bit
 #: for bit. TI_SWDVIB_FAST_MATH=0 (or configure(fast_math=False)) turns it off.
 _options = {"fast_math": os.environ.get("TI_SWDVIB_FAST_MATH", "1") not in ("0", "false", "no")}
+#: the size [bytes] Taichi's kernel cache may reach before it drops a quarter of it, the
+#: least recently used kernels first. Taichi's default, 100 MB, is less than what the
+#: effect sets, precisions, cell types and math modes of this package compile to (the
+#: default test suite alone: ~130 MB); above it every process that ends (each CLI run,
+#: sweep worker, test subprocess) and every re-initialisation evicted a quarter, so
+#: kernels used a minute before were compiled again. TI_SWDVIB_CACHE_MB [MiB] overrides it
+#: (below 2048: Taichi holds the limit in a 32-bit int).
+CACHE_MB = 1024
+
+
+def cache_bytes() -> int:
+    """The kernel cache's size limit [bytes]: CACHE_MB, or TI_SWDVIB_CACHE_MB [MiB]."""
+    text = os.environ.get("TI_SWDVIB_CACHE_MB", "").strip()
+    if not text:
+        return CACHE_MB * 2 ** 20
+    try:
+        mb = float(text)
+    except ValueError:
+        mb = float("nan")
+    if not 1.0 <= mb < 2048.0:
+        raise InputError("TI_SWDVIB_CACHE_MB", f"must be a number of MiB from 1 to below 2048 "
+                                               f"(got {text!r})")
+    return int(mb * 2 ** 20)
 
 
 def configure(fast_math: bool | None = None):
@@ -118,6 +141,7 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
         random_seed=0,
         log_level=ti.WARN,
         offline_cache=True,
+        offline_cache_max_size_of_files=cache_bytes(),
     )
     if cpu_threads:
         kwargs["cpu_max_num_threads"] = int(cpu_threads)
