@@ -107,7 +107,11 @@ def test_three_point_bending_case2_coarse(notch_tip, pin):
     -1.1 % in the load two samples before the peak; the bench's Case II beam at h_tip
     0.6 mm moved by 4e-11; 103341.6 N with the arc meshed at h_tip, as before;
     with onset "local" then: 122669.3 N round, 127955.6 N square; square: 132935 N with the
-    Cauchy-Born calibration and bond flow)."""
+    Cauchy-Born calibration and bond flow). Pinned to 2e-4, not tighter: the same code gave
+    135198.2 N (square) on a Zen 4 EPYC and 135200.47 N (+1.7e-5) on a Zen 3 one without
+    AVX-512, where numpy's arctan2 and cos take another code path and round otherwise
+    (tests/test_tet.py), and this beam amplifies such roundings (above); the changes to the
+    physics above moved it by 1.7-7 %."""
     run = load_scene("three_point_bending", case=2, h=10e-3, h_tip=0.6e-3, drop=0.7, quiet=True,
                      notch_tip=notch_tip)
     reason = run.run(progress=False)
@@ -115,7 +119,7 @@ def test_three_point_bending_case2_coarse(notch_tip, pin):
     assert "post-peak drop" in reason
     assert s["ligament_cells_over_crack_band_limit"] == 0
     assert s["deflection_at_peak"] > 0
-    assert s["peak_load"] == pytest.approx(pin, rel=1e-5)
+    assert s["peak_load"] == pytest.approx(pin, rel=2e-4)
     assert set(("load", "deflection")) <= set(run.history)
 
 

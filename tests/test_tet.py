@@ -520,19 +520,15 @@ def test_patch_traction_free_uniaxial(fine_box, nu):
 
 
 # ----------------------------------------------------------- 2D left unchanged
-#: sha256 of every field of calibrate() on tests/meshes.grid(6, 9, 0.01, 0.015, jitter 0.25,
-#: seed 7), recorded before tetrahedra were added (the fields of that time only)
-_CALIBRATION_2D = {
-    "cell_GF-11": "46c0d32f4d1060f509ed4d2b45e2d7409a126cd0c70ffc7e6b47b36f419439be",
-    "cell_GF-00": "beddb92c345a253e2ca418ce900ca1538b7d72b891ba845e643309f8b631b7f0",
-    "cell_caseI-10": "0939ae15ff75d81867fa39c431d9efb29425dda150fd3c975e1979f96001fdb4",
-    "cell_ft_strain-11": "551869a267720646e614d4925e8a516f22505f4d4874eec471fabade0f39e095",
-    "cell_ft_strain-01": "a941194b34ee58ca6d38fc43d9bb42c265d7ed56c60ec2acbf3ff24abc7fcf20",
-    "paper_GF-11": "21a2db1d8bfb60504eaad8ba9238c50fb3421168fd568df47ad327befe9b7bbb",
-    "paper_GF-01": "dc4cf563c4844143ee90e33f319ba57cb9ed92608a22c8cbc88e53cf9c70c194",
-    "paper_caseI-11": "31449e2631bed6ef4580d90a841375f2bee87250709c415dc89cba83b304b272",
-    "nofrac-11": "a0b09d51fc245f5dc4970b263dd8d86ffc7f61a134e78fb9b8672a0e04929dc1",
-}
+#: what calibrate() gives on tests/meshes.grid(6, 9, 0.01, 0.015, jitter 0.25, seed 7) for
+#: each material and (plasticity, fracture) flags of _MATERIALS_2D, as fingerprints of its
+#: fields (tests/data/calibration_2d.json, written by _record_calibration_2d). Until stop 17
+#: this was a sha256 of the fields' bytes, recorded before tetrahedra were added; on a CPU
+#: without AVX-512 (a Zen 3 EPYC) every one of the nine differed from the Zen 4 machine's,
+#: the same code giving other roundings (numpy's arctan2 and cos, which the corner
+#: angles take, run other loops on a CPU with AVX-512), so the fingerprints hold sums to be met to 1e-12 instead of bytes. They were
+#: recorded from the code that met the hashes on that machine.
+CALIBRATION_2D = Path(__file__).parent / "data" / "calibration_2d.json"
 _MATERIALS_2D = {
     # the calibration and bond law of that time: Cauchy-Born, bond flow (regularization
     # "cell" now defaults to the isotropic fit and cell flow, tests/test_isotropic.py)
@@ -551,19 +547,77 @@ _FIELDS_2D = ("l0", "k", "eps_f", "theta0", "lam", "area", "node_mass", "eps_y",
               "band", "f_t", "c_tr", "c_1")
 
 
-def test_2d_calibration_is_bit_for_bit_unchanged():
+
+
+def _fingerprint(value):
+    """Of an array: its shape, dtype, count of non-finite entries and, over the finite ones,
+    the sum, a sum with fixed weights in [1, 2) (a change in any one entry shows) and the
+    largest magnitude; integers and booleans exactly. Of anything else: its repr, or the
+    float."""
+    if isinstance(value, np.ndarray):
+        a = np.ascontiguousarray(value)
+        out = {"shape": list(a.shape), "dtype": str(a.dtype)}
+        if a.dtype.kind != "f":
+            out["sha256"] = hashlib.sha256(a.tobytes()).hexdigest()
+            return out
+        flat = a.astype(np.float64).ravel()
+        ok = np.isfinite(flat)
+        w = 1.0 + np.random.default_rng(0).random(flat.size)
+        out.update(inf=int(np.sum(flat == np.inf)), minus_inf=int(np.sum(flat == -np.inf)),
+                   nan=int(np.isnan(flat).sum()),
+                   sum=float(flat[ok].sum()), weighted=float((flat[ok] * w[ok]).sum()),
+                   absmax=float(np.abs(flat[ok]).max()) if ok.any() else 0.0)
+        return out
+    if isinstance(value, float):
+        return {"float": repr(value)}
+    return {"repr": repr(value)}
+
+
+def _calibrations_2d():
     mesh = grid(6, 9, 0.01, 0.015, jitter=0.25, seed=7)
-    for key, want in _CALIBRATION_2D.items():
+    for key in _MATERIALS_KEYS_2D:
         name, flags = key.split("-")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             cal = calibrate(Material(**_MATERIALS_2D[name]), mesh.points, np.asarray(mesh.cells),
                             plasticity=flags[0] == "1", fracture=flags[1] == "1")
-        h = hashlib.sha256()
+        yield key, cal
+
+
+#: the (material, flags) cases fingerprinted
+_MATERIALS_KEYS_2D = ("cell_GF-11", "cell_GF-00", "cell_caseI-10", "cell_ft_strain-11",
+                      "cell_ft_strain-01", "paper_GF-11", "paper_GF-01", "paper_caseI-11",
+                      "nofrac-11")
+
+
+def _record_calibration_2d():
+    """Write CALIBRATION_2D from the code as it stands (only after a change meant to move it)."""
+    import json
+    data = {key: {f: _fingerprint(getattr(cal, f)) for f in _FIELDS_2D}
+            for key, cal in _calibrations_2d()}
+    CALIBRATION_2D.parent.mkdir(exist_ok=True)
+    CALIBRATION_2D.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+
+
+def _same(got, want, key):
+    assert got.keys() == want.keys(), key
+    for name, w in want.items():
+        g = got[name]
+        if name in ("sum", "weighted", "absmax"):
+            assert g == pytest.approx(w, rel=1e-12, abs=1e-300), (key, name)
+        elif name == "float":
+            assert float(g) == pytest.approx(float(w), rel=1e-12, abs=1e-300), key
+        else:
+            assert g == w, (key, name)
+
+
+def test_2d_calibration_is_unchanged():
+    import json
+    want = json.loads(CALIBRATION_2D.read_text())
+    assert sorted(want) == sorted(_MATERIALS_KEYS_2D)
+    for key, cal in _calibrations_2d():
         for f in _FIELDS_2D:
-            v = getattr(cal, f)
-            h.update(np.ascontiguousarray(v).tobytes() if isinstance(v, np.ndarray) else repr(v).encode())
-        assert h.hexdigest() == want, key
+            _same(_fingerprint(getattr(cal, f)), want[key][f], f"{key} {f}")
     assert (cal.bulk_factor, cal.shear_factor) == (1.0, 1.0)
 
 
@@ -605,3 +659,7 @@ def test_plastic_tensor_and_angles_of_tetrahedra():
     xm = X - h * np.einsum("mab,mnb->mna", P, X)
     fd = (R.cell_angles(xp) - R.cell_angles(xm)) / (2 * h)
     np.testing.assert_allclose(R.plastic_angles(X, P), fd, rtol=0, atol=1e-7 * np.abs(fd).max())
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--record-calibration-2d"]:
+    _record_calibration_2d()
