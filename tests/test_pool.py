@@ -288,3 +288,51 @@ def test_the_kernel_cache_keeps_what_the_package_compiles(monkeypatch):
         with pytest.raises(InputError, match=r"^TI_SWDVIB_CACHE_MB: must be a number of MiB "
                                              r"from 1 to below 2048"):
             runtime.cache_bytes()
+
+
+def _elastic_pull(steps=300):
+    """A bonds-only bar pulled at 2 m/s: its displacements [m] after ``steps`` steps."""
+    mesh = grid(8, 16, 0.01, 0.02, jitter=0.2, seed=3)
+    sim = Simulation(mesh, Material(E=30e9, nu=0.2, rho=2700), effects=())
+    X = mesh.points
+    sim.fix(edge_nodes(X, "bottom"), "y")
+    sim.fix(np.argmin(X[:, 0] + X[:, 1]), "x")
+    sim.prescribe(edge_nodes(X, "top"), Ramp(2.0 * 1e-3, 1e-3), components="y")
+    sim.step(steps)
+    return sim.displacements
+
+
+def test_cpu_kernels_compile_without_the_cfg_optimisation(monkeypatch):
+    """On the CPU the runtime compiles without Taichi's CFG optimisation (most of a cold
+    compile: the default 3D cell pass 81 -> 18 s), elsewhere with it; TI_SWDVIB_CFG_OPT
+    (0/1) or configure() overrides it, a bad value is a one-line error naming the variable;
+    with and without it a run agrees to round-off (it only reorders what LLVM sees)."""
+    import taichi as ti
+    from ti_swdvib import runtime
+    from ti_swdvib.errors import InputError
+
+    monkeypatch.delenv("TI_SWDVIB_CFG_OPT", raising=False)
+    assert runtime.cfg_optimization("cpu") is False
+    assert runtime.cfg_optimization("cuda") is True
+    runtime.ensure("cpu", "f64")
+    assert ti.lang.impl.current_cfg().cfg_optimization is False
+    without = _elastic_pull()
+    monkeypatch.setenv("TI_SWDVIB_CFG_OPT", "1")
+    assert runtime.cfg_optimization("cpu") is True
+    monkeypatch.setenv("TI_SWDVIB_CFG_OPT", "0")
+    monkeypatch.setitem(runtime._options, "cfg_optimization", True)  # configure() wins
+    assert runtime.cfg_optimization("cpu") is True
+    runtime.ensure("cpu", "f64")
+    assert ti.lang.impl.current_cfg().cfg_optimization is True
+    with_cfg = _elastic_pull()
+    scale = np.abs(without).max()
+    assert scale > 1e-7
+    assert np.abs(with_cfg - without).max() <= 1e-12 * scale
+    monkeypatch.setitem(runtime._options, "cfg_optimization", None)
+    for bad in ("yes", "2", "on"):
+        monkeypatch.setenv("TI_SWDVIB_CFG_OPT", bad)
+        with pytest.raises(InputError, match=r"^TI_SWDVIB_CFG_OPT: must be 0 or 1"):
+            runtime.cfg_optimization("cpu")
+    monkeypatch.delenv("TI_SWDVIB_CFG_OPT")
+    runtime.ensure("cpu", "f64")  # the default runtime again for the tests after this one
+    assert ti.lang.impl.current_cfg().cfg_optimization is False

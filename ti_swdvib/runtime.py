@@ -18,7 +18,8 @@ _current = {"key": None, "epoch": 0}
 #: LLVM fast-math: ~1.5x faster corner terms; same bits run to run, but an effect
 #: compiled out and the same effect made inert then agree to round-off (~1e-15), not bit
 #: for bit. TI_SWDVIB_FAST_MATH=0 (or configure(fast_math=False)) turns it off.
-_options = {"fast_math": os.environ.get("TI_SWDVIB_FAST_MATH", "1") not in ("0", "false", "no")}
+_options = {"fast_math": os.environ.get("TI_SWDVIB_FAST_MATH", "1") not in ("0", "false", "no"),
+            "cfg_optimization": None}  # None: TI_SWDVIB_CFG_OPT, else the arch's default
 #: the size [bytes] Taichi's kernel cache may reach before it drops a quarter of it, the
 #: least recently used kernels first. Taichi's default, 100 MB, is less than what the
 #: effect sets, precisions, cell types and math modes of this package compile to (the
@@ -27,6 +28,15 @@ _options = {"fast_math": os.environ.get("TI_SWDVIB_FAST_MATH", "1") not in ("0",
 #: kernels used a minute before were compiled again. TI_SWDVIB_CACHE_MB [MiB] overrides it
 #: (below 2048: Taichi holds the limit in a 32-bit int).
 CACHE_MB = 1024
+#: Taichi's CFG optimisation (store-to-load forwarding and dead-store elimination over a
+#: whole kernel's control-flow graph) is most of what compiling our passes costs on a CPU:
+#: cold, the default 3D cell pass 81 -> 18 s, a 2D one 10 -> 4.5 s (Zen 3 VM); the serial
+#: batches step as fast without it, the parallel step at 93k cells ~4 % slower, within the
+#: VM's noise (docs/measurements.md). Off on the CPU, Taichi's default (on) on a GPU, whose
+#: global loads it saves and where we have not measured it. It changes round-off under
+#: fast-math, so every kernel of a runtime compiles with the same setting (serial batches
+#: and parallel launches give the same bits). TI_SWDVIB_CFG_OPT=0/1 (or
+#: configure(cfg_optimization=...)) overrides it.
 
 
 def cache_bytes() -> int:
@@ -44,14 +54,31 @@ def cache_bytes() -> int:
     return int(mb * 2 ** 20)
 
 
-def configure(fast_math: bool | None = None):
+def cfg_optimization(arch: str = "cpu") -> bool:
+    """Whether the kernels of a runtime on ``arch`` compile with Taichi's CFG optimisation:
+    what configure() set, else TI_SWDVIB_CFG_OPT (0 or 1), else on except on the CPU."""
+    value = _options["cfg_optimization"]
+    if value is None:
+        text = os.environ.get("TI_SWDVIB_CFG_OPT", "").strip()
+        if not text:
+            return arch != "cpu"
+        if text not in ("0", "1"):
+            raise InputError("TI_SWDVIB_CFG_OPT", f"must be 0 or 1 (got {text!r})")
+        value = text == "1"
+    return bool(value)
+
+
+def configure(fast_math: bool | None = None, cfg_optimization: bool | None = None):
     """Set options of the runtimes started from now on (the next ensure() re-initialises)."""
     if fast_math is not None:
         _options["fast_math"] = bool(fast_math)
+    if cfg_optimization is not None:
+        _options["cfg_optimization"] = bool(cfg_optimization)
 
 
 def options() -> dict:
-    """The options runtimes are started with (a copy): ``{"fast_math": bool}``."""
+    """The options runtimes are started with (a copy): ``{"fast_math": bool,
+    "cfg_optimization": bool or None}`` (None: the arch's default, cfg_optimization())."""
     return dict(_options)
 
 
@@ -128,7 +155,8 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
     if cpu_threads is None:
         env = os.environ.get("TI_SWDVIB_THREADS")
         cpu_threads = int(env) if env else None
-    key = (arch, precision, cpu_threads, _options["fast_math"])
+    cfg_opt = cfg_optimization(arch)
+    key = (arch, precision, cpu_threads, _options["fast_math"], cfg_opt)
     if _current["key"] == key:
         return _current["epoch"]
     kwargs = dict(
@@ -138,6 +166,7 @@ def ensure(arch: str = "cpu", precision: str = "f64", cpu_threads: int | None = 
         # fast-math assumes no Inf/NaN, so the kernels see no inf (state.NEVER) and test
         # finiteness on the exponent bits
         fast_math=_options["fast_math"],
+        cfg_optimization=cfg_opt,
         random_seed=0,
         log_level=ti.WARN,
         offline_cache=True,
