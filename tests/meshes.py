@@ -136,3 +136,11 @@ def stiffness_dt(sim) -> float:
     m = np.repeat(sim.cal.node_mass, 2)
     w2 = np.linalg.eigvalsh(0.5 * (K + K.T) / np.sqrt(m[:, None] * m[None, :])).max()
     return 2.0 / math.sqrt(w2)
+
+
+def update_pass(sim):
+    """The cell pass with state updates and its gather, as a step runs them: the parallel
+    step kernel (Verlet.advance) without kick or work, which the set-up of a simulation
+    made with serial_below=0 has compiled already (ForcePass.cell_pass(True) would compile
+    the cell's code once more: ~15 s cold for a 3D effect set)."""
+    sim.integrator.advance(sim.dt, 0.0, 0, 0, 0)

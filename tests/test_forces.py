@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from meshes import fd_forces, grid, load_softening_case, random_cells
+from meshes import fd_forces, grid, load_softening_case, random_cells, update_pass
 from ti_swdvib import Material, reference as ref
 from ti_swdvib.simulation import Simulation
 
@@ -86,7 +86,7 @@ def test_kernels_equal_numpy_reference(effects):
     S.eps_p.from_numpy(eps_p)
     S.alive.from_numpy(alive.astype(np.int32))
     S.u.from_numpy(u)
-    sim.forces.cell_pass(True)
+    update_pass(sim)
     law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, sim.effects.plasticity, sim.effects.fracture)
     x = (mesh.points + u)[mesh.cells]
     f_ref, ep_ref, al_ref, rel_ref = ref.cell_forces(
@@ -133,7 +133,10 @@ def test_cell_softening_kernels_equal_numpy_reference(effects, update):
         eps_p[:] = 0.0
     alive, soft, u = load_softening_case(sim, eps_p, alive, rng)
     S = sim.state
-    sim.forces.cell_pass(update)
+    if update:
+        update_pass(sim)
+    else:
+        sim.forces.cell_pass(False)  # evaluate_forces's pass
     law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, sim.effects.plasticity, False)
     X = mesh.points[mesh.cells]
     x = (mesh.points + u)[mesh.cells]

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from meshes import fd_forces, load_softening_case, random_tets
+from meshes import fd_forces, load_softening_case, random_tets, update_pass
 from ti_swdvib import Material, Ramp, Velocity, reference as ref
 from ti_swdvib.cells import TETRAHEDRON as TET
 from ti_swdvib.geometry import box
@@ -49,7 +49,7 @@ def test_tetrahedron_kernels_equal_numpy_reference():
     S.eps_p.from_numpy(eps_p)
     S.alive.from_numpy(alive.astype(np.int32))
     S.u.from_numpy(u)
-    sim.forces.cell_pass(True)
+    update_pass(sim)
     law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, True, True)
     x = (mesh.points + u)[mesh.cells]
     f_ref, ep_ref, al_ref, rel_ref = ref.cell_forces(
@@ -83,7 +83,7 @@ def test_tetrahedron_cell_softening_equals_numpy_reference():
     alive, soft, u = load_softening_case(sim, eps_p, alive, rng)
     bit = TET.softening_bit
     S = sim.state
-    sim.forces.cell_pass(True)
+    update_pass(sim)
     law = ref.BondLaw(cal.eps_y, cal.eps_b, cal.alpha, True, False)
     X = mesh.points[mesh.cells]
     x = (mesh.points + u)[mesh.cells]
