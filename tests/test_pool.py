@@ -290,16 +290,10 @@ def test_the_kernel_cache_keeps_what_the_package_compiles(monkeypatch):
             runtime.cache_bytes()
 
 
-def _elastic_pull(steps=300):
-    """A bonds-only bar pulled at 2 m/s: its displacements [m] after ``steps`` steps."""
-    mesh = grid(8, 16, 0.01, 0.02, jitter=0.2, seed=3)
-    sim = Simulation(mesh, Material(E=30e9, nu=0.2, rho=2700), effects=())
-    X = mesh.points
-    sim.fix(edge_nodes(X, "bottom"), "y")
-    sim.fix(np.argmin(X[:, 0] + X[:, 1]), "x")
-    sim.prescribe(edge_nodes(X, "top"), Ramp(2.0 * 1e-3, 1e-3), components="y")
-    sim.step(steps)
-    return sim.displacements
+def _elastic_pull():
+    """Displacements [m] of a bonds-only plate after 300 steps of _pulled."""
+    return _pulled(grid(8, 16, 0.01, 0.02, jitter=0.2, seed=3), Material(E=30e9, nu=0.2, rho=2700),
+                   effects=()).displacements
 
 
 def test_cpu_kernels_compile_without_the_cfg_optimisation(monkeypatch):

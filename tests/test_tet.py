@@ -526,8 +526,9 @@ def test_patch_traction_free_uniaxial(fine_box, nu):
 #: this was a sha256 of the fields' bytes, recorded before tetrahedra were added; on a CPU
 #: without AVX-512 (a Zen 3 EPYC) every one of the nine differed from the Zen 4 machine's,
 #: the same code giving other roundings (numpy's arctan2 and cos, which the corner
-#: angles take, run other loops on a CPU with AVX-512), so the fingerprints hold sums to be met to 1e-12 instead of bytes. They were
-#: recorded from the code that met the hashes on that machine.
+#: angles take, run other loops on a CPU with AVX-512), so the fingerprints hold sums to
+#: be met to 1e-12 instead of bytes. They were recorded from the code that met the hashes
+#: on that machine.
 CALIBRATION_2D = Path(__file__).parent / "data" / "calibration_2d.json"
 _MATERIALS_2D = {
     # the calibration and bond law of that time: Cauchy-Born, bond flow (regularization
@@ -545,8 +546,10 @@ _MATERIALS_2D = {
 _FIELDS_2D = ("l0", "k", "eps_f", "theta0", "lam", "area", "node_mass", "eps_y", "eps_b", "alpha",
               "eps_theta", "snapback_cells", "crack_band_limit", "regularization", "kappa0", "s0",
               "band", "f_t", "c_tr", "c_1")
-
-
+#: the (material, flags) cases fingerprinted
+_MATERIALS_KEYS_2D = ("cell_GF-11", "cell_GF-00", "cell_caseI-10", "cell_ft_strain-11",
+                      "cell_ft_strain-01", "paper_GF-11", "paper_GF-01", "paper_caseI-11",
+                      "nofrac-11")
 
 
 def _fingerprint(value):
@@ -582,12 +585,6 @@ def _calibrations_2d():
             cal = calibrate(Material(**_MATERIALS_2D[name]), mesh.points, np.asarray(mesh.cells),
                             plasticity=flags[0] == "1", fracture=flags[1] == "1")
         yield key, cal
-
-
-#: the (material, flags) cases fingerprinted
-_MATERIALS_KEYS_2D = ("cell_GF-11", "cell_GF-00", "cell_caseI-10", "cell_ft_strain-11",
-                      "cell_ft_strain-01", "paper_GF-11", "paper_GF-01", "paper_caseI-11",
-                      "nofrac-11")
 
 
 def _record_calibration_2d():

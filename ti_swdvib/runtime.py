@@ -28,15 +28,6 @@ _options = {"fast_math": os.environ.get("TI_SWDVIB_FAST_MATH", "1") not in ("0",
 #: kernels used a minute before were compiled again. TI_SWDVIB_CACHE_MB [MiB] overrides it
 #: (below 2048: Taichi holds the limit in a 32-bit int).
 CACHE_MB = 1024
-#: Taichi's CFG optimisation (store-to-load forwarding and dead-store elimination over a
-#: whole kernel's control-flow graph) is most of what compiling our passes costs on a CPU:
-#: cold, the default 3D cell pass 81 -> 18 s, a 2D one 10 -> 4.5 s (Zen 3 VM); the serial
-#: batches step as fast without it, the parallel step at 93k cells ~4 % slower, within the
-#: VM's noise (docs/measurements.md). Off on the CPU, Taichi's default (on) on a GPU, whose
-#: global loads it saves and where we have not measured it. It changes round-off under
-#: fast-math, so every kernel of a runtime compiles with the same setting (serial batches
-#: and parallel launches give the same bits). TI_SWDVIB_CFG_OPT=0/1 (or
-#: configure(cfg_optimization=...)) overrides it.
 
 
 def cache_bytes() -> int:
@@ -54,6 +45,15 @@ def cache_bytes() -> int:
     return int(mb * 2 ** 20)
 
 
+# Taichi's CFG optimisation (store-to-load forwarding and dead-store elimination over a
+# whole kernel's control-flow graph) is most of what compiling our passes costs on a CPU:
+# cold, the default 3D cell pass 81 -> 18 s, a 2D one 10 -> 4.5 s (Zen 3 VM); the serial
+# batches step as fast without it, the parallel step at 93k cells ~4 % slower, within the
+# VM's noise (docs/measurements.md). Off on the CPU, Taichi's default (on) on a GPU, whose
+# global loads it saves and where we have not measured it. It changes round-off under
+# fast-math, so every kernel of a runtime compiles with the same setting (serial batches
+# and parallel launches give the same bits). TI_SWDVIB_CFG_OPT=0/1 (or
+# configure(cfg_optimization=...)) overrides it.
 def cfg_optimization(arch: str = "cpu") -> bool:
     """Whether the kernels of a runtime on ``arch`` compile with Taichi's CFG optimisation:
     what configure() set, else TI_SWDVIB_CFG_OPT (0 or 1), else on except on the CPU."""
