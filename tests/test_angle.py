@@ -17,7 +17,7 @@ def _angles(precision):
     return r * np.sin(theta), r * np.cos(theta)
 
 
-@pytest.mark.parametrize("precision", ["f64", "f32"])
+@pytest.mark.parametrize("precision", ["f64", pytest.param("f32", marks=pytest.mark.own_runtime("f32"))])
 def test_small_atan2_equals_atan2(precision):
     runtime.ensure("cpu", precision)
     real = ti.f64 if precision == "f64" else ti.f32

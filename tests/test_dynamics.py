@@ -241,7 +241,7 @@ def _blocked_totals_equal(sim, t):
     gpu_like.partials.destroy()
 
 
-@pytest.mark.parametrize("math_mode", ["fast", "exact"])
+@pytest.mark.parametrize("math_mode", ["fast", pytest.param("exact", marks=pytest.mark.own_runtime("exact"))])
 def test_serial_batches_equal_parallel_launches(math_mode, request):
     """The serial batched stepping (small meshes) and the parallel launches (one a step:
     Verlet.advance) compute the same steps bit for bit, with exact math and with fast-math
@@ -292,6 +292,7 @@ def test_the_stepping_way_is_timed_and_changes_no_bit(monkeypatch):
     assert not _pull_run(eff, ROCK, steps=simulation.TUNE_MIN).stepping["tuned"]
 
 
+@pytest.mark.own_runtime("threads")
 @pytest.mark.parametrize("threads, batched", [("1", True), ("2", False)])
 def test_one_thread_runtime_batches_any_mesh(threads, batched, monkeypatch):
     """Above SERIAL_BELOW cells a two-thread CPU runtime launches per pass, a one-thread

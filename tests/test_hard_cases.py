@@ -667,6 +667,7 @@ def _f32_free_vibration(amp, steps):
     return float(np.abs(drift).max())
 
 
+@pytest.mark.own_runtime("f32")
 def test_f32_free_vibration_1e5_steps():
     """The default suite's f32 run: 1e5 steps of the vibration below at 1 m/s. Measured
     largest drift 8.6e-6 with the Cauchy-Born calibration, 3.7e-5 with the isotropic fit

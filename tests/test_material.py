@@ -55,7 +55,7 @@ def test_effects_parse_and_compile_out():
     assert hasattr(full.model, "theta0") and hasattr(full.model, "eps_f")
 
 
-@pytest.fixture(params=["fast", "exact"])
+@pytest.fixture(params=["fast", pytest.param("exact", marks=pytest.mark.own_runtime("exact"))])
 def math_mode(request):
     """The default fast-math runtime, then one without it (back to the default after)."""
     from ti_swdvib import runtime

@@ -129,9 +129,10 @@ def test_views_cut_fields_to_the_mesh():
 
 def test_a_field_set_copies_any_of_its_fields_in_one_kernel_exactly(monkeypatch):
     """FieldSet.read / write: any subset of a set's fields (f64, f32, i32; scalars and
-    vectors, a tetrahedron's 36-entry onset) cut to a mesh's counts, through one kernel per
-    set and direction (a kernel per field cost a cache load each), bit for bit; the fields
-    not named keep their values, and a wrong shape names the field."""
+    vectors, a tetrahedron's 36-entry onset) cut to a mesh's counts, bit for bit: writes
+    through one kernel of the set's fields, reads through one of the fields they name
+    (its cache load costs by the field); the fields not named keep their values, and a
+    wrong shape names the field."""
     import taichi as ti
 
     from ti_swdvib import runtime
@@ -162,7 +163,11 @@ def test_a_field_set_copies_any_of_its_fields_in_one_kernel_exactly(monkeypatch)
     assert not fs.a.to_numpy()[4:].any()
     view = FieldView(fs.c, 3, fieldset=fs, name="c")
     assert np.array_equal(view.to_numpy(), want["c"])
-    assert set(fs._copy_kernels) == {"read", "write"}  # one kernel each, for every copy
+    # one write kernel for every write; a read kernel per set of fields read, of those only
+    assert set(fs._copy_kernels) == {("write", None), ("read", frozenset("abcd")),
+                                     ("read", frozenset("c"))}
+    assert fs._copy_kernels[("read", frozenset("c"))][0] == ("c",)
+    assert fs._copy_kernels[("write", None)][0] == ("a", "b", "c", "d")
     with pytest.raises(ValueError, match="c: expected an array of shape"):
         fs.write({"c": np.zeros((3, 2), np.int32)}, counts)
     # a copy larger than COPY_CHUNK values takes several launches, with the same result
@@ -296,6 +301,7 @@ def _elastic_pull():
                    effects=()).displacements
 
 
+@pytest.mark.own_runtime("cfg")
 def test_cpu_kernels_compile_without_the_cfg_optimisation(monkeypatch):
     """On the CPU the runtime compiles without Taichi's CFG optimisation (most of a cold
     compile: the default 3D cell pass 81 -> 18 s), elsewhere with it; TI_SWDVIB_CFG_OPT

@@ -85,20 +85,30 @@ class FieldSet:
         self._fill_kernels = {}
         self._copy_kernels = {}
 
-    def _copier(self, kind: str):
-        """(names, kernel): the set's one read or write kernel over its 1D fields, made
-        once (_set_copy_kernel)."""
-        k = self._copy_kernels.get(kind)
+    def _copier(self, kind: str, names=None):
+        """(names, kernel): a read or write kernel over the set's 1D fields ``names`` (in
+        the set's order; None: all of them), made once per set, direction and names
+        (_set_copy_kernel). A kernel's load from Taichi's cache costs about 15 ms and ~6 ms
+        a field and vector component more (its code is one loop per field), so reads, of a
+        field or two at a time (u and f a history row, a field a picture), take a kernel
+        of their own fields: rock_tension's State read over 16 fields took 0.14 s to load
+        and Model's over 18 0.20 s, for the 1-5 fields read. Writes load all of a set's
+        fields at once (Model.load, checkpoints), so a later write of one field takes that
+        kernel too."""
+        key = (kind, None if names is None else frozenset(names))
+        k = self._copy_kernels.get(key)
         if k is None:
-            names = tuple(n for n, f in self.fields.items() if len(f.shape) == 1)
-            k = self._copy_kernels[kind] = (
-                names, _set_copy_kernel(kind, tuple(self.fields[n] for n in names)))
+            order = tuple(n for n, f in self.fields.items() if len(f.shape) == 1
+                          and (names is None or n in key[1]))
+            k = self._copy_kernels[key] = (
+                order, _set_copy_kernel(kind, tuple(self.fields[n] for n in order)))
         return k
 
     def read(self, names, counts) -> dict:
         """{name: the first counts[kind] entries of field ``name``} (numpy, the field's
-        dtype) for the 1D fields ``names``, in one launch (one per COPY_CHUNK values)."""
-        order, kernel = self._copier("read")
+        dtype) for the 1D fields ``names``, in one launch (one per COPY_CHUNK values) of
+        a kernel of those fields (_copier)."""
+        order, kernel = self._copier("read", names)
         rows_of = {n: min(int(counts[self.sizes[n]]), self.fields[n].shape[0]) for n in names}
         out = {}
         for group in _chunks(order, self.fields, rows_of):
