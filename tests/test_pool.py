@@ -127,7 +127,7 @@ def test_views_cut_fields_to_the_mesh():
         sim.state.u.from_numpy(np.zeros((31, 2)))
 
 
-def test_a_field_set_copies_any_of_its_fields_in_one_kernel_exactly(monkeypatch):
+def test_a_field_set_copies_any_of_its_fields_exactly(monkeypatch):
     """FieldSet.read / write: any subset of a set's fields (f64, f32, i32; scalars and
     vectors, a tetrahedron's 36-entry onset) cut to a mesh's counts, bit for bit: writes
     through one kernel of the set's fields, reads through one of the fields they name

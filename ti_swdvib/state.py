@@ -88,13 +88,11 @@ class FieldSet:
     def _copier(self, kind: str, names=None):
         """(names, kernel): a read or write kernel over the set's 1D fields ``names`` (in
         the set's order; None: all of them), made once per set, direction and names
-        (_set_copy_kernel). A kernel's load from Taichi's cache costs about 15 ms and ~6 ms
-        a field and vector component more (its code is one loop per field), so reads, of a
-        field or two at a time (u and f a history row, a field a picture), take a kernel
-        of their own fields: rock_tension's State read over 16 fields took 0.14 s to load
-        and Model's over 18 0.20 s, for the 1-5 fields read. Writes load all of a set's
-        fields at once (Model.load, checkpoints), so a later write of one field takes that
-        kernel too."""
+        (_set_copy_kernel). A kernel's load from Taichi's cache grows with its fields (one
+        loop each), and reads take a field or two at a time (u and f for a history row),
+        so a read takes a kernel of the fields it names; writes set all of a set's fields
+        at once (Model.load, checkpoints), so every write takes the set's one kernel
+        (docs/measurements.md)."""
         key = (kind, None if names is None else frozenset(names))
         k = self._copy_kernels.get(key)
         if k is None:
