@@ -36,3 +36,72 @@ def _runtime_switches_are_marked(request):
     if before and runtime.epoch() != before and not exempt:
         pytest.fail("this test started another Taichi runtime: mark it "
                     "@pytest.mark.own_runtime(kind) (tests/conftest.py)", pytrace=False)
+
+
+# seconds each test file takes in the default suite, by file name (warm kernel cache, 2-core
+# Zen 3 EPYC VM, -n 2; 0: only slow, gpu or skipped tests); only the split between xdist
+# workers reads them, so a stale figure costs balance, never a result
+FILE_SECONDS = {
+    "test_angle.py": 0.8, "test_bad_input.py": 2.4, "test_bench.py": 5.2,
+    "test_bond_law.py": 2, "test_checkpoint.py": 23.8, "test_cli.py": 4.6,
+    "test_concentration.py": 5.1, "test_dynamics.py": 40.3, "test_flow.py": 2.7,
+    "test_forces.py": 6.3, "test_frames.py": 8.5, "test_fuzz_inputs.py": 13.5,
+    "test_geometry.py": 0.9, "test_gpu.py": 0, "test_hard_cases.py": 15.1,
+    "test_install.py": 11.1, "test_isotropic.py": 0.2, "test_loading_strategy.py": 0,
+    "test_material.py": 3.5, "test_mesh.py": 0.1, "test_movie.py": 9.8,
+    "test_patch.py": 1.7, "test_peer.py": 2, "test_pool.py": 14.7,
+    "test_precracked_plate.py": 3, "test_probes.py": 18.2, "test_regularization.py": 25,
+    "test_render.py": 5, "test_render3d.py": 1.4, "test_rock_tension_3d.py": 8.1,
+    "test_scenes.py": 30.2, "test_suite.py": 0.1, "test_sweep.py": 40.8,
+    "test_tet.py": 14.3, "test_tet_engine.py": 13.8, "test_thin_slab.py": 0,
+    "test_uniaxial_tet.py": 18.8,
+}
+
+
+def split_files(files, n, seconds=FILE_SECONDS, default=2.0):
+    """Test files into n lists of about equal time, the longest first onto the least loaded
+    worker (ties by name): the same files give the same split on every run."""
+    def cost(f):
+        return seconds.get(Path(f).name, default)
+
+    load = [0.0] * n
+    share = [[] for _ in range(n)]
+    for f in sorted(set(files), key=lambda f: (-cost(f), f)):
+        i = min(range(n), key=lambda i: (load[i], i))
+        load[i] += cost(f)
+        share[i].append(f)
+    return share
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """With ``-n N`` (pytest-xdist), each worker runs a fixed share of whole test files in
+    collection order, instead of xdist's load balancing, which deals tests out as workers
+    free up, so that a worker's sequence of tests changes from run to run. Taichi keys its
+    kernel cache by the ids of the fields a kernel reads, and those follow the order the
+    process made its fields in: a worker on another sequence misses the cache and
+    compiles (docs/measurements.md)."""
+    if config.getoption("dist") != "load":
+        return None  # an explicit --dist mode keeps its own scheduling
+    from xdist.scheduler import EachScheduling
+
+    class FileShareScheduling(EachScheduling):
+        def schedule(self):
+            assert self.collection_is_completed
+            collection = next(iter(self.node2collection.values()))
+            files = [nodeid.split("::")[0] for nodeid in collection]
+            share = split_files(files, self.numnodes)
+            for node, pending in self.node2pending.items():
+                if node in self._started:
+                    continue
+                index = int(node.gateway.id.lstrip("gw"))
+                if not pending and index < self.numnodes:  # one of the first n: its share
+                    mine = set(share[index])
+                    pending[:] = [i for i, f in enumerate(files) if f in mine]
+                # a worker that replaces a crashed one came with the crashed one's rest
+                if pending:
+                    node.send_runtest_some(pending)
+                node.shutdown()
+                self._started.append(node)
+
+    return FileShareScheduling(config, log)

@@ -1,0 +1,28 @@
+"""The default suite's split between pytest-xdist workers (tests/conftest.py): fixed, so
+each worker makes its Taichi fields in the same order on every run and hits the kernel
+cache, and balanced by the files' measured seconds."""
+
+from pathlib import Path
+
+from conftest import FILE_SECONDS, split_files
+
+TESTS = sorted(p.name for p in Path(__file__).resolve().parent.glob("test_*.py"))
+
+
+def test_every_test_file_has_its_seconds_for_the_split():
+    """A file missing from FILE_SECONDS is split as 2 s; a stale table costs balance only,
+    a missing file is caught here (run the suite with --durations=0 and add it)."""
+    assert sorted(set(TESTS) - set(FILE_SECONDS)) == []
+    assert sorted(set(FILE_SECONDS) - set(TESTS)) == []
+
+
+def test_the_split_is_fixed_complete_and_balanced():
+    files = [f"tests/{t}" for t in TESTS]
+    for n in (1, 2, 3, 8):
+        share = split_files(files, n)
+        assert share == split_files(list(reversed(files)) + files[:3], n)  # order, repeats
+        assert sorted(f for s in share for f in s) == files  # each file once
+        loads = [sum(FILE_SECONDS[Path(f).name] for f in s) for s in share]
+        assert max(loads) - min(loads) <= max(FILE_SECONDS.values())  # greedy LPT bound
+    two = [sum(FILE_SECONDS[Path(f).name] for f in s) for s in split_files(files, 2)]
+    assert abs(two[0] - two[1]) < 0.05 * sum(two)
