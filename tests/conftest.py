@@ -1,6 +1,8 @@
 """Make the package importable from a source checkout without installing it; run the tests
-that start another Taichi runtime last."""
+that start another Taichi runtime last; under pytest-xdist (``-n N``), give each worker a
+fixed share of the test files."""
 
+import json
 import sys
 from pathlib import Path
 
@@ -38,24 +40,11 @@ def _runtime_switches_are_marked(request):
                     "@pytest.mark.own_runtime(kind) (tests/conftest.py)", pytrace=False)
 
 
-# seconds each test file takes in the default suite, by file name (warm kernel cache, 2-core
-# Zen 3 EPYC VM, -n 2; 0: only slow, gpu or skipped tests); only the split between xdist
-# workers reads them, so a stale figure costs balance, never a result
-FILE_SECONDS = {
-    "test_angle.py": 0.8, "test_bad_input.py": 2.4, "test_bench.py": 5.2,
-    "test_bond_law.py": 2, "test_checkpoint.py": 23.8, "test_cli.py": 4.6,
-    "test_concentration.py": 5.1, "test_dynamics.py": 40.3, "test_flow.py": 2.7,
-    "test_forces.py": 6.3, "test_frames.py": 8.5, "test_fuzz_inputs.py": 13.5,
-    "test_geometry.py": 0.9, "test_gpu.py": 0, "test_hard_cases.py": 15.1,
-    "test_install.py": 11.1, "test_isotropic.py": 0.2, "test_loading_strategy.py": 0,
-    "test_material.py": 3.5, "test_mesh.py": 0.1, "test_movie.py": 9.8,
-    "test_patch.py": 1.7, "test_peer.py": 2, "test_pool.py": 14.7,
-    "test_precracked_plate.py": 3, "test_probes.py": 18.2, "test_regularization.py": 25,
-    "test_render.py": 5, "test_render3d.py": 1.4, "test_rock_tension_3d.py": 8.1,
-    "test_scenes.py": 30.2, "test_suite.py": 0.1, "test_sweep.py": 40.8,
-    "test_tet.py": 14.3, "test_tet_engine.py": 13.8, "test_thin_slab.py": 0,
-    "test_uniaxial_tet.py": 18.8,
-}
+#: seconds each test file takes in the default suite, by file name (tests/data/
+#: file_seconds.json: warm kernel cache, 2-core Zen 3 EPYC VM, -n 2; 0: only slow, gpu or
+#: skipped tests); only the split between xdist workers reads them, so a stale figure costs
+#: balance, never a result
+FILE_SECONDS = json.loads((Path(__file__).parent / "data" / "file_seconds.json").read_text())
 
 
 def split_files(files, n, seconds=FILE_SECONDS, default=2.0):

@@ -10,8 +10,9 @@ TESTS = sorted(p.name for p in Path(__file__).resolve().parent.glob("test_*.py")
 
 
 def test_every_test_file_has_its_seconds_for_the_split():
-    """A file missing from FILE_SECONDS is split as 2 s; a stale table costs balance only,
-    a missing file is caught here (run the suite with --durations=0 and add it)."""
+    """A file missing from tests/data/file_seconds.json would be split as 2 s; a stale
+    figure costs balance only, a missing file is caught here (its figure: the sum of its
+    tests' times in ``python -m pytest -q -n 2 --durations=0``)."""
     assert sorted(set(TESTS) - set(FILE_SECONDS)) == []
     assert sorted(set(FILE_SECONDS) - set(TESTS)) == []
 
