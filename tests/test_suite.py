@@ -27,3 +27,27 @@ def test_the_split_is_fixed_complete_and_balanced():
         assert max(loads) - min(loads) <= max(FILE_SECONDS.values())  # greedy LPT bound
     two = [sum(FILE_SECONDS[Path(f).name] for f in s) for s in split_files(files, 2)]
     assert abs(two[0] - two[1]) < 0.05 * sum(two)
+
+
+def test_xdist_workers_run_their_share_of_files_in_collection_order():
+    """pytest -n 2 on three quick files: every test of a file runs on one worker, the
+    worker split_files gives it, in collection order; all pass."""
+    import re
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parent.parent
+    files = ["tests/test_geometry.py", "tests/test_isotropic.py", "tests/test_mesh.py"]
+    out = subprocess.run([sys.executable, "-m", "pytest", "-n", "2", "-v", "-p",
+                          "no:cacheprovider", *files], cwd=root, capture_output=True,
+                         text=True, timeout=300).stdout
+    ran = re.findall(r"\[(gw\d+)\] \[ *\d+%\] (PASSED|FAILED|SKIPPED|ERROR) (\S+)", out)
+    assert ran and all(status == "PASSED" for _, status, _ in ran), out[-2000:]
+    share = split_files(files, 2)
+    collected = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p",
+                                "no:cacheprovider", *files], cwd=root, capture_output=True,
+                               text=True, timeout=300).stdout.split()
+    collected = [c for c in collected if "::" in c]
+    for worker in ("gw0", "gw1"):
+        mine = [nodeid for w, _, nodeid in ran if w == worker]
+        assert {n.split("::")[0] for n in mine} == set(share[int(worker[2:])])
+        assert mine == [c for c in collected if c.split("::")[0] in share[int(worker[2:])]]
