@@ -47,6 +47,34 @@ def _runtime_switches_are_marked(request):
 FILE_SECONDS = json.loads((Path(__file__).parent / "data" / "file_seconds.json").read_text())
 
 
+def pytest_addoption(parser):
+    parser.addoption("--file-seconds", metavar="PATH", default=None,
+                     help="write each test file's seconds in this run (set-up, call and "
+                          "tear-down of its tests; 0 for files that ran none) as JSON to "
+                          "PATH: tests/data/file_seconds.json holds the xdist split's")
+
+
+_RAN: dict = {}  # test file name -> seconds in this run (--file-seconds)
+
+
+def pytest_runtest_logreport(report):
+    """Sum each file's test durations (in a worker's controller too: xdist passes the
+    workers' reports on)."""
+    name = Path(report.nodeid.split("::")[0]).name
+    _RAN[name] = _RAN.get(name, 0.0) + report.duration
+
+
+def pytest_sessionfinish(session):
+    path = session.config.getoption("--file-seconds")
+    if path is None or hasattr(session.config, "workerinput"):  # the controller writes
+        return
+    files = sorted(p.name for p in Path(__file__).parent.glob("test_*.py"))
+    table = {f: round(_RAN.get(f, 0.0), 2) for f in files}
+    tmp = Path(f"{path}.tmp")
+    tmp.write_text(json.dumps(table, indent=1) + "\n")
+    tmp.replace(path)  # atomic: the split never reads half a table
+
+
 def split_files(files, n, seconds=FILE_SECONDS, default=2.0):
     """Test files into n lists of about equal time, the longest first onto the least loaded
     worker (ties by name): the same files give the same split on every run."""

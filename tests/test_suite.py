@@ -11,8 +11,8 @@ TESTS = sorted(p.name for p in Path(__file__).resolve().parent.glob("test_*.py")
 
 def test_every_test_file_has_its_seconds_for_the_split():
     """A file missing from tests/data/file_seconds.json would be split as 2 s; a stale
-    figure costs balance only, a missing file is caught here (its figure: the sum of its
-    tests' times in ``python -m pytest -q -n 2 --durations=0``)."""
+    figure costs balance only, a missing file is caught here (``python -m pytest -q -n 2
+    --file-seconds tests/data/file_seconds.json`` writes the table from a whole run)."""
     assert sorted(set(TESTS) - set(FILE_SECONDS)) == []
     assert sorted(set(FILE_SECONDS) - set(TESTS)) == []
 
@@ -29,17 +29,23 @@ def test_the_split_is_fixed_complete_and_balanced():
     assert abs(two[0] - two[1]) < 0.05 * sum(two)
 
 
-def test_xdist_workers_run_their_share_of_files_in_collection_order():
+def test_xdist_workers_run_their_share_of_files_in_collection_order(tmp_path):
     """pytest -n 2 on three quick files: every test of a file runs on one worker, the
-    worker split_files gives it, in collection order; all pass."""
+    worker split_files gives it, in collection order; all pass; --file-seconds writes
+    their seconds (and 0 for every other test file)."""
+    import json
     import re
     import subprocess
     import sys
     root = Path(__file__).resolve().parent.parent
     files = ["tests/test_geometry.py", "tests/test_isotropic.py", "tests/test_mesh.py"]
+    table = tmp_path / "seconds.json"
     out = subprocess.run([sys.executable, "-m", "pytest", "-n", "2", "-v", "-p",
-                          "no:cacheprovider", *files], cwd=root, capture_output=True,
-                         text=True, timeout=300).stdout
+                          "no:cacheprovider", "--file-seconds", str(table), *files],
+                         cwd=root, capture_output=True, text=True, timeout=300).stdout
+    seconds = json.loads(table.read_text())
+    assert sorted(seconds) == TESTS
+    assert all((seconds[t] > 0) == (f"tests/{t}" in files) for t in TESTS), seconds
     ran = re.findall(r"\[(gw\d+)\] \[ *\d+%\] (PASSED|FAILED|SKIPPED|ERROR) (\S+)", out)
     assert ran and all(status == "PASSED" for _, status, _ in ran), out[-2000:]
     share = split_files(files, 2)
