@@ -105,16 +105,17 @@ def pytest_xdist_make_scheduler(config, log):
     class FileShareScheduling(EachScheduling):
         def schedule(self):
             assert self.collection_is_completed
-            collection = next(iter(self.node2collection.values()))
-            files = [nodeid.split("::")[0] for nodeid in collection]
-            share = split_files(files, self.numnodes)
+            share = split_files([nodeid.split("::")[0] for collection in
+                                 self.node2collection.values() for nodeid in collection],
+                                self.numnodes)
             for node, pending in self.node2pending.items():
                 if node in self._started:
                     continue
                 index = int(node.gateway.id.lstrip("gw"))
                 if not pending and index < self.numnodes:  # one of the first n: its share
-                    mine = set(share[index])
-                    pending[:] = [i for i, f in enumerate(files) if f in mine]
+                    mine = set(share[index])  # indices into this worker's own collection
+                    pending[:] = [i for i, nodeid in enumerate(self.node2collection[node])
+                                  if nodeid.split("::")[0] in mine]
                 # a worker that replaces a crashed one came with the crashed one's rest
                 if pending:
                     node.send_runtest_some(pending)

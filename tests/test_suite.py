@@ -25,8 +25,8 @@ def test_the_split_is_fixed_complete_and_balanced():
         assert sorted(f for s in share for f in s) == files  # each file once
         loads = [sum(FILE_SECONDS[Path(f).name] for f in s) for s in share]
         assert max(loads) - min(loads) <= max(FILE_SECONDS.values())  # greedy LPT bound
-    two = [sum(FILE_SECONDS[Path(f).name] for f in s) for s in split_files(files, 2)]
-    assert abs(two[0] - two[1]) < 0.05 * sum(two)
+        if n == 2:
+            assert max(loads) - min(loads) < 0.05 * sum(loads)
 
 
 def test_xdist_workers_run_their_share_of_files_in_collection_order(tmp_path):
