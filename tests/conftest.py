@@ -40,6 +40,16 @@ def _runtime_switches_are_marked(request):
                     "@pytest.mark.own_runtime(kind) (tests/conftest.py)", pytrace=False)
 
 
+@pytest.fixture
+def exact_math():
+    """Runtimes without LLVM fast-math for the test, then back to the default."""
+    from ti_swdvib import runtime
+    old = runtime.options()["fast_math"]
+    runtime.configure(fast_math=False)
+    yield
+    runtime.configure(fast_math=old)
+
+
 #: seconds each test file takes in the default suite, by file name (tests/data/
 #: file_seconds.json: warm kernel cache, 2-core Zen 3 EPYC VM, -n 2; 0: only slow, gpu or
 #: skipped tests); only the split between xdist workers reads them, so a stale figure costs

@@ -144,3 +144,14 @@ def update_pass(sim):
     made with serial_below=0 has compiled already (ForcePass.cell_pass(True) would compile
     the cell's code once more: ~15 s cold for a 3D effect set)."""
     sim.integrator.advance(sim.dt, 0.0, 0, 0, 0)
+
+
+def pull(sim, speed):
+    """Bottom held in y (its lowest-left node also in x), top edge driven in y at ``speed``
+    [m/s]: the tension tests' load."""
+    from ti_swdvib.loading import Velocity, edge_nodes
+    X = sim.points
+    sim.fix(edge_nodes(X, "bottom"), "y")
+    sim.fix(np.argmin(X[:, 0] + X[:, 1]), "x")
+    sim.prescribe(edge_nodes(X, "top"), Velocity(speed), components="y")
+    return sim

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from meshes import grid, stiffness_dt
+from meshes import grid, pull, stiffness_dt
 from ti_swdvib import InputError, Material, Ramp, Velocity, reference as ref
 from ti_swdvib.geometry import rectangle
 from ti_swdvib.loading import edge_nodes
@@ -110,23 +110,9 @@ def test_critical_dt_is_a_true_bound():
 
 def _pull_run(effects, material, steps=2000, damping=0.0, **kw):
     mesh = grid(8, 16, 0.01, 0.02, jitter=0.2, seed=3)
-    sim = Simulation(mesh, material, effects=effects, damping=damping, **kw)
-    X = mesh.points
-    sim.fix(edge_nodes(X, "bottom"), "y")
-    sim.fix(np.argmin(X[:, 0] + X[:, 1]), "x")
-    sim.prescribe(edge_nodes(X, "top"), Velocity(2.0), components="y")
+    sim = pull(Simulation(mesh, material, effects=effects, damping=damping, **kw), 2.0)
     sim.step(steps)
     return sim
-
-
-@pytest.fixture
-def exact_math():
-    """Runtimes without LLVM fast-math for the test, then back to the default."""
-    from ti_swdvib import runtime
-    old = runtime.options()["fast_math"]
-    runtime.configure(fast_math=False)
-    yield
-    runtime.configure(fast_math=old)
 
 
 # the exact-math variant compiles every effect set again without fast-math (~1 min on 2

@@ -26,7 +26,7 @@ def test_forces_are_minus_energy_gradient(mesh_kind):
 
 
 def _cell_forces(sim):
-    return sim.state.cell_f.to_numpy().reshape(sim.n_cells, 3, 2)
+    return sim.cell_forces()
 
 
 def test_cell_forces_balance_and_rigid_motions():

@@ -539,7 +539,7 @@ def test_fully_broken_cell_inside_a_loaded_lattice():
     worst = 0.0
     for _ in range(40):
         sim.step(100)
-        cf = sim.state.cell_f.to_numpy().reshape(-1, 3, 2)
+        cf = sim.cell_forces()
         assert np.all(cf[dead] == 0.0)
         e = sim.energies()
         out = e["kinetic"] + e["stored"] + e["plastic"] + e["fracture"] - phantom

@@ -120,7 +120,10 @@ def test_views_cut_fields_to_the_mesh():
     sim = Simulation(grid(5, 4, 0.01, 0.008), ROCK)
     assert sim.state.u.to_numpy().shape == (30, 2)
     assert sim.state.alive.to_numpy().shape == (40,)
-    assert sim.state.cell_f.to_numpy().shape == (120, 2)
+    lanes = sim._lease.slot.lanes  # cell_f: a corner an entry, or a block of cells
+    assert sim.state.cell_f.to_numpy().shape == ((-(-40 // lanes), 7 * lanes) if lanes
+                                                 else (120, 2))
+    assert sim.cell_forces().shape == (40, 3, 2)
     assert sim.model.X.to_numpy().shape == (30, 2)
     assert sim.state.u.field.shape[0] >= pool.MIN_CAPACITY  # the pooled field behind it
     with pytest.raises(ValueError, match="expected 30 rows"):

@@ -30,7 +30,7 @@ def _states(m, seed):
 
 
 def _cell_forces(sim):
-    return sim.state.cell_f.to_numpy().reshape(sim.n_cells, TET.NV, 3)
+    return sim.cell_forces()
 
 
 def test_tetrahedron_kernels_equal_numpy_reference():

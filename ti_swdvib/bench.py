@@ -31,7 +31,7 @@ PEER_REPEAT = 3
 
 def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5,
                         bond_softening: bool = False, corner_limit: bool = False,
-                        onset_correction: bool = False) -> int:
+                        onset_correction: bool = False, lanes: bool = False) -> int:
     """Bytes moved per cell-step by the three passes (the bandwidth bound's numerator).
 
     Cell pass: node ids 12, X and u of 3 nodes 12 r, l0 and k 6 r, cell slot forces 6 r
@@ -41,14 +41,16 @@ def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5,
     fit) and theta0 3 r (fracture, where corners fail on their own past eps_theta:
     ``corner_limit``), and the onset correction A^-1 T^-1 9 x 4 (``onset_correction``:
     triangles that soften as a whole with onset "corrected", Model.onset, f32 at any
-    precision). Gather (per cell, 3 corner slots): entries
-    12 + slot forces 6 r, plus per node offsets 4 and force 2 r written. Kick-drift (per
+    precision); in blocks of cells (``lanes``, runtime.cell_lanes) each cell's slack 1 r
+    written besides its forces (ForcePass._elastic_block). Gather (per cell, 3 corner
+    slots): entries 12 + slot forces 6 r, plus per node offsets 4 and force 2 r written.
+    Kick-drift (per
     node): u, v, f read, u, v written (10 r), mass 1 r, boundary kind 8.
     The ~0.5 nodes per cell of a large triangle mesh convert node traffic to per cell.
     """
     r = real_bytes
     names = set(effects)
-    cell = 12 + 12 * r + 6 * r + 6 * r + 4
+    cell = 12 + 12 * r + 6 * r + 6 * r + 4 + (r if lanes else 0)
     if "fracture" in names:
         cell += 4 + (3 * r if bond_softening else 0) + (9 * 4 if onset_correction else 0)
     if names & {"plasticity", "fracture"}:
@@ -334,7 +336,8 @@ def _our_row(mesh, mat, name, prec, arch, min_time, bandwidth, mesh_name="rectan
     nbytes = bytes_per_cell_step(eff, 4 if prec == "f32" else 8,
                                  bond_softening=sim.effects.fracture and not sim.cell_softening,
                                  corner_limit=math.isfinite(mat.eps_theta or math.inf),
-                                 onset_correction=sim.onset_correction)
+                                 onset_correction=sim.onset_correction,
+                                 lanes=bool(sim._lease.slot.lanes))
     return dict(engine="ti_swdvib", mesh=mesh_name, arch=arch, precision=prec,
                 cells=sim.n_cells, effects=name, compile_s=round(compile_s, 3),
                 cell_steps_per_s=rate, numpy_cell_steps_per_s=float("nan"),

@@ -121,8 +121,8 @@ class Verlet:
         (tests/test_dynamics.py)."""
         if ti.static(self.forces.atomic):
             self.forces.zero_node_forces()
-        for cell in range(self.n_cells[0]):
-            self.forces.cell_store(cell, True)
+        for w in range(self.forces.units()):
+            self.forces.store_unit(w, True)
         for i in range(self.n_nodes[0]):
             if work != 0:
                 self.forces.gather_node(i, dt, True)
@@ -146,8 +146,8 @@ class Verlet:
             if ti.static(self.forces.atomic):
                 for i in range(self.n_nodes[0]):
                     self.f[i] = ti.Vector.zero(self.real, self.dim)
-            for cell in range(self.n_cells[0]):
-                self.forces.cell_store(cell, True)
+            for w in range(self.forces.units()):
+                self.forces.store_unit(w, True)
             if s >= 0:
                 for i in range(self.n_nodes[0]):
                     self.forces.gather_node(i, dt, True)

@@ -48,17 +48,18 @@ class Slot:
     """Fields at a capacity and the passes compiled for them (see the module docstring)."""
 
     def __init__(self, key, cell, capacity_nodes, capacity_cells, effects, cell_softening,
-                 real, assembly, cell_flow=False, onset_correction=False):
+                 real, assembly, cell_flow=False, onset_correction=False, lanes=0):
         from .integrator import Verlet
         from .physics.forces import ForcePass
 
         self.key, self.cell = key, cell
         self.capacity_nodes, self.capacity_cells = capacity_nodes, capacity_cells
-        capacity = counts(cell, capacity_nodes, capacity_cells)
-        self.model = Model(cell, capacity, real, effects, onset_correction)
-        self.state = State(cell, capacity, real, cell_softening, cell_flow)
+        self.lanes = lanes
+        capacity = counts(cell, capacity_nodes, capacity_cells, lanes)
+        self.model = Model(cell, capacity, real, effects, onset_correction, lanes)
+        self.state = State(cell, capacity, real, cell_softening, cell_flow, lanes)
         self.forces = ForcePass(cell, self.model, self.state, effects, cell_softening, real,
-                                assembly, cell_flow, onset_correction)
+                                assembly, cell_flow, onset_correction, lanes)
         self.integrator = Verlet(cell, self.model, self.state, self.forces, effects.damping,
                                  real)
         self.extras: dict = {}
@@ -113,8 +114,12 @@ def acquire(cell, n: int, m: int, effects, cell_softening: bool, precision: str,
     _slots[:] = [s for s in _slots if s.key[0] == epoch]
     cell_flow = bool(cell_flow) and bool(cell_softening)
     onset_correction = bool(onset_correction) and bool(cell_softening)
+    # cells a block of the cell pass (runtime.cell_lanes); the atomic assembly adds each
+    # cell's forces to its nodes, one cell at a time
+    lanes = 0 if assembly == "atomic" else runtime.cell_lanes(cell.dim, precision,
+                                                              runtime.current_arch())
     key = (epoch, cell.name, precision, effects, bool(cell_softening), assembly, cell_flow,
-           onset_correction)
+           onset_correction, lanes)
 
     def candidates():
         return [s for s in _slots if s.key == key and s.free() and s.fits(n, m)]
@@ -134,7 +139,7 @@ def acquire(cell, n: int, m: int, effects, cell_softening: bool, precision: str,
         s.destroy()
         _slots.remove(s)
     slot = Slot(key, cell, cap_n, cap_m, effects, cell_softening, real, assembly, cell_flow,
-                onset_correction)
+                onset_correction, lanes)
     _slots.append(slot)
     _stats["made"] += 1
     return slot.take()

@@ -19,7 +19,8 @@ _current = {"key": None, "epoch": 0}
 #: compiled out and the same effect made inert then agree to round-off (~1e-15), not bit
 #: for bit. TI_SWDVIB_FAST_MATH=0 (or configure(fast_math=False)) turns it off.
 _options = {"fast_math": os.environ.get("TI_SWDVIB_FAST_MATH", "1") not in ("0", "false", "no"),
-            "cfg_optimization": None}  # None: TI_SWDVIB_CFG_OPT, else the arch's default
+            "cfg_optimization": None,  # None: TI_SWDVIB_CFG_OPT, else the arch's default
+            "lanes": None}  # None: TI_SWDVIB_LANES, else on
 #: the size [bytes] Taichi's kernel cache may reach before it drops a quarter of it, the
 #: least recently used kernels first. Taichi's default, 100 MB, is less than what the
 #: effect sets, precisions, cell types and math modes of this package compile to (the
@@ -68,17 +69,45 @@ def cfg_optimization(arch: str = "cpu") -> bool:
     return bool(value)
 
 
-def configure(fast_math: bool | None = None, cfg_optimization: bool | None = None):
-    """Set options of the runtimes started from now on (the next ensure() re-initialises)."""
+#: the bits of one vector register of a CPU cell pass in blocks (cell_lanes): AVX2's 256
+VECTOR_BITS = 256
+
+
+def cell_lanes(dim: int, precision: str, arch: str = "cpu") -> int:
+    """Cells a CPU cell pass takes at a time (0: one at a time). Triangles on a CPU go in
+    blocks of one vector register's worth (4 in f64, 8 in f32): LLVM's SLP vectoriser then
+    packs the block's cells into vector instructions, which it does only where the block's
+    force stores are consecutive (cell_f holds each block's lanes side by side), and the
+    cell pass runs 2.5-3x faster (docs/speed.md). Tetrahedra and GPUs (whose threads are
+    the lanes) take a cell at a time; so does everything with TI_SWDVIB_LANES=0 (or
+    configure(lanes=False)), kept to measure against."""
+    value = _options["lanes"]
+    if value is None:
+        text = os.environ.get("TI_SWDVIB_LANES", "").strip()
+        if text not in ("", "0", "1"):
+            raise InputError("TI_SWDVIB_LANES", f"must be 0 or 1 (got {text!r})")
+        value = text != "0"
+    if not value or arch != "cpu" or dim != 2:
+        return 0
+    return VECTOR_BITS // (32 if precision == "f32" else 64)
+
+
+def configure(fast_math: bool | None = None, cfg_optimization: bool | None = None,
+              lanes: bool | None = None):
+    """Set options of the runtimes started from now on (the next ensure() re-initialises;
+    ``lanes``: the simulations made from now on, cell_lanes)."""
     if fast_math is not None:
         _options["fast_math"] = bool(fast_math)
     if cfg_optimization is not None:
         _options["cfg_optimization"] = bool(cfg_optimization)
+    if lanes is not None:
+        _options["lanes"] = bool(lanes)
 
 
 def options() -> dict:
     """The options runtimes are started with (a copy): ``{"fast_math": bool,
-    "cfg_optimization": bool or None}`` (None: the arch's default, cfg_optimization())."""
+    "cfg_optimization": bool or None, "lanes": bool or None}`` (None: the environment's or
+    the arch's default, cfg_optimization(), cell_lanes())."""
     return dict(_options)
 
 
@@ -218,6 +247,12 @@ def cpu_threads() -> int | None:
     if not key or key[0] != "cpu":
         return None
     return key[2] or os.cpu_count() or 1
+
+
+def current_arch() -> str | None:
+    """The arch of the current runtime (None before the first)."""
+    key = _current["key"]
+    return key[0] if key else None
 
 
 def serial_small_loops() -> bool:

@@ -114,7 +114,7 @@ class Simulation:
                                    precision, self.real, assembly, self.cell_flow,
                                    self.onset_correction)
         slot = self._lease.slot
-        sizes = counts(self.cell, n, m)
+        sizes = counts(self.cell, n, m, slot.lanes)
         slot.model.load(self.points, self.cells, self.cal, incidence, self.real, sizes)
         slot.state.reset(sizes)
         slot.forces.set_law(self.cal, dt)
@@ -396,6 +396,21 @@ class Simulation:
         # v_{n-1/2} such that the synchronous velocity at t_n is v
         vh = v * (1.0 + 0.5 * self.damping * self.dt) - 0.5 * self.dt * a
         self.state.v.from_numpy(vh.astype(self._npreal))
+
+    def cell_forces(self) -> np.ndarray:
+        """The force of each cell's bonds and corners on each of its nodes (m, NV, dim) [N],
+        as the last force pass left them (their sum over a node's cells is its internal
+        force)."""
+        from .state import force_slot
+        runtime.check(self.epoch)
+        raw = self.state.cell_f.to_numpy().astype(np.float64)
+        m, NV, dim = self.n_cells, self.cell.NV, self.cell.dim
+        lanes = self._lease.slot.lanes
+        if not lanes:
+            return raw.reshape(m, NV, dim)
+        c, a = np.meshgrid(np.arange(m), np.arange(NV), indexing="ij")
+        x = force_slot(self.cell, lanes, c, a)
+        return np.stack([raw.ravel()[x + d * lanes] for d in range(dim)], axis=-1)
 
     def internal_forces(self) -> np.ndarray:
         """Force the lattice exerts on each node (n,2) [N], = -dW/dx at the current state."""

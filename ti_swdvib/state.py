@@ -167,10 +167,12 @@ class Model(FieldSet):
     ``n_nodes[0]`` and ``n_cells[0]`` hold the size of the mesh loaded.
     """
 
-    def __init__(self, cell, capacity: dict, real, effects, onset_correction: bool = False):
+    def __init__(self, cell, capacity: dict, real, effects, onset_correction: bool = False,
+                 lanes: int = 0):
         super().__init__(capacity)
         d, NV, NB, NC = cell.dim, cell.NV, cell.NB, cell.NC
         self.NL = cell.NL
+        self.cell, self.lanes = cell, int(lanes)
         self.add("n_nodes", ti.i32, "one")              # nodes of the mesh loaded
         self.add("n_cells", ti.i32, "one")              # cells of the mesh loaded
         self.add("X", real, "node", d)                  # reference position [m]
@@ -193,7 +195,7 @@ class Model(FieldSet):
             # corner stiffness [J/rad^2]: per corner (NL = NC) or per cell (NL = 1)
             self.add("lam", real, "cell", cell.NL if cell.NL > 1 else None)
         self.add("node_offsets", ti.i32, "offset")      # CSR of cell corners at each node
-        self.add("node_entries", ti.i32, "entry")
+        self.add("node_entries", ti.i32, "entry")       # their cell_f slots (force_slot)
         # boundary masks: per node and component FREE or PRESCRIBED; a prescribed component
         # follows u = base + direction * path_value[group]
         self.add("bc_kind", ti.i32, "node", d)
@@ -212,7 +214,7 @@ class Model(FieldSet):
                   "inv_mass": (1.0 / cal.node_mass).astype(npr),
                   "cell_nodes": cells.astype(np.int32), "l0": cal.l0.astype(npr),
                   "k": cal.k.astype(npr), "node_offsets": offsets.astype(np.int32),
-                  "node_entries": np.asarray(entries, np.int32)}
+                  "node_entries": self.slots_of(entries)}
         if "eps_f" in self.fields:
             arrays["eps_f"] = finite(cal.eps_f).astype(npr)
         if "onset" in self.fields:
@@ -227,6 +229,12 @@ class Model(FieldSet):
         self.write(arrays, counts)
         self.fill(("bc_kind", "bc_group", "bc_base", "bc_dir"), counts=counts)  # FREE
 
+    def slots_of(self, entries) -> np.ndarray:
+        """The cell_f slots (force_slot) of incidence entries c NV + a (int32)."""
+        e = np.asarray(entries, np.int64)
+        return force_slot(self.cell, self.lanes, e // self.cell.NV, e % self.cell.NV
+                          ).astype(np.int32)
+
 
 class State(FieldSet):
     """What evolves: node kinematics and forces, bond plastic strains, alive masks,
@@ -237,7 +245,7 @@ class State(FieldSet):
     CHECKPOINT_FIELDS = ("u", "v", "f", "eps_p", "alive", "cell_f", "released", "w_ext", "w_damp")
 
     def __init__(self, cell, capacity: dict, real, cell_softening: bool = False,
-                 cell_flow: bool = False):
+                 cell_flow: bool = False, lanes: int = 0):
         super().__init__(capacity)
         d, NB = cell.dim, cell.NB
         self.add("u", real, "node", d)                  # displacement [m]
@@ -245,7 +253,11 @@ class State(FieldSet):
         self.add("f", real, "node", d)                  # internal force -dW/dx [N]
         self.add("eps_p", real, "cell", NB)             # bond plastic strain [-]
         self.add("alive", ti.i32, "cell")               # bits: bonds, then corners
-        self.add("cell_f", real, "corner", d)           # per cell-corner force [N]
+        # per cell-corner force [N]: a corner an entry, or a block of cells (force_slot)
+        if lanes:
+            self.add("cell_f", real, "block", (cell.NV * d + 1) * lanes)
+        else:
+            self.add("cell_f", real, "corner", d)
         self.add("released", ti.f64, "cell")            # energy of failed corners [J]
         self.add("w_ext", ti.f64, "node")               # work of prescribed nodes [J]
         self.add("w_damp", ti.f64, "node")              # work of damping [J]
@@ -489,10 +501,23 @@ def _field_copier(field) -> _OneField:
     return got[1]
 
 
-def counts(cell, n: int, m: int) -> dict:
-    """The entries of each size kind a mesh of n nodes and m cells uses."""
+def counts(cell, n: int, m: int, lanes: int = 0) -> dict:
+    """The entries of each size kind a mesh of n nodes and m cells uses (``lanes``: cells a
+    block of the cell pass, force_slot)."""
     return {"node": n, "cell": m, "corner": m * cell.NV, "entry": m * cell.NV,
-            "offset": n + 1, "one": 1}
+            "block": -(-m // lanes) if lanes else 0, "offset": n + 1, "one": 1}
+
+
+def force_slot(cell, lanes: int, c, a):
+    """Where cell_f holds the force of cell c on its node a (numpy or int indices). Without
+    lanes, the vector cell_f[c NV + a]. With lanes L, cell_f holds a block of L cells an
+    entry, each node's components of the L cells side by side (the consecutive stores
+    that let LLVM vectorise the block, runtime.cell_lanes): the x component at flat index
+    (c // L) W + a dim L + c % L of the entries' W = (NV dim + 1) L values, component d L
+    further on (the last L: the cells' slacks, ForcePass._elastic_block)."""
+    if not lanes:
+        return c * cell.NV + a
+    return (c // lanes) * ((cell.NV * cell.dim + 1) * lanes) + a * cell.dim * lanes + c % lanes
 
 
 def _np_of(dtype):

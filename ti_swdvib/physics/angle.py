@@ -21,43 +21,65 @@ SERIES_LIMIT = 0.0625
 
 
 @ti.func
+def series_applies(y, x):
+    """Whether small_atan2(y, x) takes its series: x > 0 and |y| <= x / 16."""
+    return x > 0.0 and ti.abs(y) <= SERIES_LIMIT * x
+
+
+@ti.func
+def atan_series(y, x):
+    """atan(y / x) [rad] by its odd Taylor series to t^13, exact to rounding where
+    series_applies(y, x); branch-free, so a block of cells vectorises it (forces.py)."""
+    t = y / x
+    t2 = t * t
+    p = 1.0 / 13.0
+    p = ((((((p * t2 - 1.0 / 11.0) * t2 + 1.0 / 9.0) * t2 - 1.0 / 7.0) * t2 + 1.0 / 5.0)
+          * t2 - 1.0 / 3.0) * t2 + 1.0)
+    return t * p
+
+
+@ti.func
 def small_atan2(y, x):
     """atan2(y, x) [rad], by an odd Taylor series when the angle is small (|y| <= x / 16):
     corner changes and edge rotations of a lattice under load are almost always small,
     and the series costs a division and a few multiply-adds where atan2 is a library
     call. Exact to rounding (f64 and f32) in either branch."""
     r = 0.0 * y
-    if x > 0.0 and ti.abs(y) <= SERIES_LIMIT * x:
-        t = y / x
-        t2 = t * t
-        p = 1.0 / 13.0
-        p = ((((((p * t2 - 1.0 / 11.0) * t2 + 1.0 / 9.0) * t2 - 1.0 / 7.0) * t2 + 1.0 / 5.0)
-              * t2 - 1.0 / 3.0) * t2 + 1.0)
-        r = t * p
+    if series_applies(y, x):
+        r = atan_series(y, x)
     else:
         r = ti.atan2(y, x)
     return r
 
 
 @ti.func
-def corner_delta(a, b, a0, b0):
-    """theta - theta0 [rad] in (-pi, pi] of a corner with current edges a, b and reference
-    edges a0, b0: the angle of the rotation taking the reference corner to the current
-    one, atan2 of (a x b)(a0 . b0) - (a . b)(a0 x b0) over (a . b)(a0 . b0) + (a x b)(a0 x b0),
-    so it needs no stored theta0 and no wrapping."""
+def corner_turn(a, b, a0, b0):
+    """(y, x) of the rotation taking a corner with reference edges a0, b0 to current edges
+    a, b: (a x b)(a0 . b0) - (a . b)(a0 x b0) and (a . b)(a0 . b0) + (a x b)(a0 x b0); its
+    angle atan2(y, x) is the corner's change (corner_delta)."""
     cr = a[0] * b[1] - a[1] * b[0]
     dt = a.dot(b)
     cr0 = a0[0] * b0[1] - a0[1] * b0[0]
     dt0 = a0.dot(b0)
-    return small_atan2(cr * dt0 - dt * cr0, dt * dt0 + cr * cr0)
+    return cr * dt0 - dt * cr0, dt * dt0 + cr * cr0
 
 
 @ti.func
-def edge_rotation(D, du):
-    """Rotation [rad] of an edge from its reference vector D to D + du, atan2(D x du,
-    D.D + D.du): it takes no difference of nearly equal angles, so f32 resolves the
-    rotation to its own relative precision (corner changes are differences of these)."""
-    return small_atan2(D[0] * du[1] - D[1] * du[0], D.dot(D) + D.dot(du))
+def corner_delta(a, b, a0, b0):
+    """theta - theta0 [rad] in (-pi, pi] of a corner with current edges a, b and reference
+    edges a0, b0: the angle of the rotation taking the reference corner to the current
+    one (corner_turn), so it needs no stored theta0 and no wrapping."""
+    y, x = corner_turn(a, b, a0, b0)
+    return small_atan2(y, x)
+
+
+@ti.func
+def edge_turn(D, du):
+    """(y, x) of the rotation of an edge from its reference vector D to D + du: D x du and
+    D.D + D.du, its angle atan2(y, x). It takes no difference of nearly equal angles, so
+    f32 resolves the rotation to its own relative precision (an f32 triangle's corner
+    changes are differences of these, forces.py)."""
+    return D[0] * du[1] - D[1] * du[0], D.dot(D) + D.dot(du)
 
 
 @ti.func

@@ -8,8 +8,8 @@ variant (``assembly="atomic"``) is kept only to measure against.
 import taichi as ti
 
 from ..state import NEVER, PRESCRIBED, FieldSet, bind_fields, finite
-from .angle import (corner_delta, corner_delta_3d, corner_forces,
-                    corner_forces_3d, edge_rotation, wrap_angle)
+from .angle import (SERIES_LIMIT, atan_series, corner_delta, corner_delta_3d, corner_forces,
+                    corner_forces_3d, corner_turn, edge_turn, small_atan2, wrap_angle)
 from .bond import bond_dissipation, bond_update
 from .flow import (along, along_3d, corner_change_3d, rotation, tensor_of, tensor_of_3d,
                    yield_step)
@@ -18,6 +18,11 @@ from .softening import (closure, green_strain, green_strain_3d, rankine, rankine
                         rankine_bound_3d, reference_inverse_3d, softening_factor,
                         width_across)
 
+
+#: how far below a threshold (eps_y, kappa0, eps_f, a corner's limit) a cell of a block must
+#: stay for the block's elastic arithmetic to stand for _cell's (ForcePass._elastic_cell):
+#: the two may round apart, and a cell this close to a threshold takes _cell's decision
+MARGIN = 1.0 - 2.0 ** -20
 
 #: the material constants the passes read at run time (ForcePass.law), so one compiled
 #: pass serves every material and time step of its effect set
@@ -32,9 +37,11 @@ class ForcePass:
     State at a capacity) and the material constants (``set_law``) are data."""
 
     def __init__(self, cell, model, state, effects, cell_softening, real, assembly="gather",
-                 cell_flow=False, onset_correction=False):
+                 cell_flow=False, onset_correction=False, lanes=0):
         if assembly not in ("gather", "atomic"):
             raise ValueError("assembly must be 'gather' or 'atomic'")
+        if lanes and (cell.dim != 2 or assembly != "gather" or lanes & (lanes - 1)):
+            raise ValueError("lanes: blocks of a power of two of triangles, gathered")
         self.model, self.state = model, state
         bind_fields(self, cell, model, state)
         self.real = real
@@ -53,6 +60,8 @@ class ForcePass:
         # the smaller of that and their own, _read_3d); compiled out with onset "local"
         self.onset_correction = self.cell_softening and bool(onset_correction)
         self.atomic = assembly == "atomic"
+        # cells a block of the cell pass (runtime.cell_lanes; 0: one at a time)
+        self.lanes = int(lanes)
         self.params = FieldSet({"law": len(LAW)})
         self.law = self.params.add("law", real, "law")
         self.params.finalize()
@@ -98,6 +107,49 @@ class ForcePass:
         return ef, ep
 
     @ti.func
+    def _relative(self, nid, previous: ti.template()):
+        """(Xr, ur): the reference positions and the displacements of a cell's nodes ``nid``
+        relative to its node 0 (NV x dim) [m]; ``previous``: the displacements u - dt v."""
+        X0, u0 = self.X[nid[0]], self.u[nid[0]]
+        if ti.static(previous):
+            u0 = u0 - self._c("dt") * self.v[nid[0]]
+        Xr = ti.Matrix.zero(self.real, self.NV, self.dim)
+        ur = ti.Matrix.zero(self.real, self.NV, self.dim)
+        for a in ti.static(range(1, self.NV)):
+            Xr[a, :] = self.X[nid[a]] - X0
+            if ti.static(previous):
+                ur[a, :] = (self.u[nid[a]] - self._c("dt") * self.v[nid[a]]) - u0
+            else:
+                ur[a, :] = self.u[nid[a]] - u0
+        return Xr, ur
+
+    @ti.func
+    def _bond_strains(self, Xr, ur, l0):
+        """(lengths [m], strains [-], turns) of a cell's bonds from its relative positions
+        and displacements (_relative) and reference lengths l0 (NB) [m]. f32 triangles take
+        each strain as (2 D.du + du.du) / (l0 (l + l0)) and, with angles, each edge's turn
+        (y, x) (NB x 2, angle.edge_turn: its rotation is atan2(y, x)); else (l - l0) / l0
+        and zero turns (_kinematics)."""
+        l = ti.Vector.zero(self.real, self.NB)
+        eps = ti.Vector.zero(self.real, self.NB)
+        turn = ti.Matrix.zero(self.real, self.NB, 2)
+        precise = ti.static(self.real == ti.f32 and self.dim == 2)
+        for e in ti.static(range(self.NB)):
+            i, j = ti.static(self.bond_nodes[e])
+            D = Xr[j, :] - Xr[i, :]
+            du = ur[j, :] - ur[i, :]
+            l[e] = (D + du).norm()
+            if ti.static(precise):
+                eps[e] = (2.0 * D.dot(du) + du.dot(du)) / (l0[e] * (l[e] + l0[e]))
+                if ti.static(self.angles):
+                    y, x = edge_turn(D, du)
+                    turn[e, 0] = y
+                    turn[e, 1] = x
+            else:
+                eps[e] = (l[e] - l0[e]) / l0[e]
+        return l, eps, turn
+
+    @ti.func
     def _kinematics(self, c, nid, previous: ti.template()):
         """Cell c now: node positions relative to its node 0 (NV x dim) [m], bond lengths
         and strains (NB), with angles the corner angle changes (NC) [rad], the reference
@@ -114,34 +166,14 @@ class ForcePass:
         (angle.corner_delta), with the third corner change of a triangle that keeps its
         orientation from the angle sum (one atan2 less).
         """
-        X0, u0 = self.X[nid[0]], self.u[nid[0]]
-        if ti.static(previous):
-            u0 = u0 - self._c("dt") * self.v[nid[0]]
-        Xr = ti.Matrix.zero(self.real, self.NV, self.dim)
-        ur = ti.Matrix.zero(self.real, self.NV, self.dim)
-        for a in ti.static(range(1, self.NV)):
-            Xr[a, :] = self.X[nid[a]] - X0
-            if ti.static(previous):
-                ur[a, :] = (self.u[nid[a]] - self._c("dt") * self.v[nid[a]]) - u0
-            else:
-                ur[a, :] = self.u[nid[a]] - u0
+        Xr, ur = self._relative(nid, previous)
         x = Xr + ur
-        l0 = self.l0[c]
-        l = ti.Vector.zero(self.real, self.NB)
-        eps = ti.Vector.zero(self.real, self.NB)
+        l, eps, turn = self._bond_strains(Xr, ur, self.l0[c])
         rot = ti.Vector.zero(self.real, self.NB)
         precise = ti.static(self.real == ti.f32 and self.dim == 2)
-        for e in ti.static(range(self.NB)):
-            i, j = ti.static(self.bond_nodes[e])
-            D = Xr[j, :] - Xr[i, :]
-            du = ur[j, :] - ur[i, :]
-            l[e] = (D + du).norm()
-            if ti.static(precise):
-                eps[e] = (2.0 * D.dot(du) + du.dot(du)) / (l0[e] * (l[e] + l0[e]))
-                if ti.static(self.angles):
-                    rot[e] = edge_rotation(D, du)
-            else:
-                eps[e] = (l[e] - l0[e]) / l0[e]
+        if ti.static(precise and self.angles):
+            for e in ti.static(range(self.NB)):
+                rot[e] = small_atan2(turn[e, 0], turn[e, 1])
         dth = ti.Vector.zero(self.real, self.NC)
         nrm = ti.Matrix.zero(self.real, self.NC, self.dim)
         if ti.static(self.angles):
@@ -618,14 +650,181 @@ class ForcePass:
 
     @ti.func
     def cell_store(self, c, update: ti.template()):
-        """Forces of cell c into its own slots (or added atomically to its nodes)."""
+        """Forces of cell c into its own slots (state.force_slot; or added atomically to
+        its nodes)."""
         fs = self._cell(c, update)
         nid = self.cell_nodes[c]
         for a in ti.static(range(self.NV)):
             if ti.static(self.atomic):
                 ti.atomic_add(self.f[nid[a]], fs[a, :])
+            elif ti.static(self.lanes):
+                L = ti.static(self.lanes)
+                for d in ti.static(range(self.dim)):
+                    self.cell_f[c // L][ti.static((a * self.dim + d) * L) + c % L] = fs[a, d]
             else:
                 self.cell_f[c * self.NV + a] = fs[a, :]
+
+    @ti.func
+    def units(self):
+        """Iterations of the cell loop (store_unit): every cell, or with lanes the blocks of
+        ``lanes`` cells and then each cell past the last full block."""
+        n = self.n_cells[0]
+        if ti.static(self.lanes):
+            n = n // self.lanes + n % self.lanes
+        return n
+
+    @ti.func
+    def store_unit(self, w, update: ti.template()):
+        """The forces of iteration w of the cell loop (units) into their slots: with lanes,
+        block w's elastic arithmetic (_elastic_block) and _cell, one cell at a time, for the
+        cells it does not stand for (broken, softening, plastic, near a threshold: rare in
+        most of a run) and for each cell past the last full block (one copy of _cell in
+        the kernel: it is most of the kernel's compile time)."""
+        if ti.static(self.lanes):
+            L = ti.static(self.lanes)
+            nb = self.n_cells[0] // L
+            first, count, ok = nb * L + (w - nb), 1, 0
+            if w < nb:
+                first, count = w * L, L
+                ok = self._elastic_block(w, update)
+            if ok != ti.static((1 << L) - 1):
+                for l in range(count):
+                    if (ok >> l) & 1 == 0:
+                        self.cell_store(first + l, update)
+        else:
+            self.cell_store(w, update)
+
+    @ti.func
+    def _elastic_block(self, j, update: ti.template()):
+        """Block j (cells j L .. j L + L - 1, L = lanes): every cell's elastic forces
+        (_elastic_cell) into its slots, written side by side so that LLVM packs the block's
+        cells into vector instructions; returns the bits (1 << l) of the cells whose forces
+        they are (_cell gives the same, to rounding, and changes nothing)."""
+        L = ti.static(self.lanes)
+        F = ti.static(self.NV * self.dim * L)  # the block's forces, then its slacks
+        intact = 0
+        dths = ti.Matrix.zero(self.real, L, self.NC)
+        block = ti.Vector.zero(self.real, ti.static(F + L))
+        for l in ti.static(range(L)):
+            fs, whole, slack, dth = self._elastic_cell(j * L + l, update)
+            for a in ti.static(range(self.NV)):
+                for d in ti.static(range(self.dim)):
+                    block[ti.static((a * self.dim + d) * L + l)] = fs[a, d]
+            block[ti.static(F + l)] = slack
+            intact |= whole << l
+            for ci in ti.static(range(self.NC)):
+                dths[l, ci] = dth[ci]
+        # one store of the whole block, after every load: a store between two loads of the
+        # fields' root pointer (which LLVM cannot tell apart from it) splits the block's
+        # stores into runs the vectoriser does not see as consecutive. The slacks are
+        # stored too, so that the vectoriser, which starts from stores, takes the
+        # thresholds' arithmetic along (left to compares only, it stayed scalar: the
+        # block's pass took twice as long)
+        self.cell_f[j] = block
+        ok = 0
+        for l in ti.static(range(L)):
+            ok |= ti.select(block[ti.static(F + l)] > 0.0, 1, 0) << l
+        ok &= intact
+        if ti.static(self.fracture and self.angles and update):
+            # corners that fail on their own past eps_theta theta0 (theta0 read only then,
+            # as _cell does)
+            if self._c("eps_theta") < ti.static(0.5 * NEVER):
+                for l in ti.static(range(L)):
+                    th0 = self.theta0[j * L + l]
+                    for ci in ti.static(range(self.NC)):
+                        if not ti.abs(dths[l, ci]) < self._c("eps_theta") * th0[ci] * MARGIN:
+                            ok &= ~(1 << l)
+        return ok
+
+    @ti.func
+    def _elastic_cell(self, c, update: ti.template()):
+        """(forces on its nodes (NV x dim) [N], 1 if it is intact with no plastic strain,
+        its slack, its corner changes (NC) [rad]) of triangle c, taken as _cell takes them
+        for an intact cell whose bonds and corners all act elastically about zero plastic
+        strain. The slack is positive where the cell is below every threshold that would
+        change its state or the series' range (the smallest of their margins, in mixed
+        units: only its sign counts): with both, _cell gives the same forces, to rounding,
+        and changes nothing (with fracture and update the corners' own limit is checked by
+        the caller). No branch: a block's cells are packed into vector instructions."""
+        Xr, ur = self._relative(self.cell_nodes[c], False)
+        x = Xr + ur
+        l0, k = self.l0[c], self.k[c]
+        whole = ti.select(self.alive[c] == ti.static(self.all_alive), 1, 0)
+        if ti.static(self.plasticity or self.fracture):
+            ep = self.eps_p[c]
+            for e in ti.static(range(self.NB)):
+                whole &= ti.select(ep[e] == 0.0, 1, 0)
+        slack = ti.cast(1.0, self.real)
+        precise = ti.static(self.real == ti.f32)
+        l, eps, turn = self._bond_strains(Xr, ur, l0)
+        rot = ti.Vector.zero(self.real, self.NB)
+        if ti.static(precise and self.angles):
+            for e in ti.static(range(self.NB)):
+                y, xx = turn[e, 0], turn[e, 1]
+                rot[e] = atan_series(y, xx)
+                slack = ti.min(slack, SERIES_LIMIT * xx - ti.abs(y))
+        dth = ti.Vector.zero(self.real, self.NC)
+        if ti.static(self.angles):
+            for ci in ti.static(range(self.NC)):
+                if ti.static(precise):
+                    # each rotation within atan(1/16): their difference needs no wrapping
+                    ba, bb = ti.static(self.corner_bonds[ci])
+                    dth[ci] = rot[bb] - rot[ba]
+                elif ti.static(ci == 2):
+                    # a triangle that keeps its orientation keeps its angle sum (pi)
+                    dth[ci] = -(dth[0] + dth[1])
+                    slack = ti.min(slack, x[1, 0] * x[2, 1] - x[1, 1] * x[2, 0])
+                else:
+                    I, J, K = ti.static(self.corner_nodes[ci])
+                    y, xx = corner_turn(x[J, :] - x[I, :], x[K, :] - x[I, :],
+                                        Xr[J, :] - Xr[I, :], Xr[K, :] - Xr[I, :])
+                    dth[ci] = atan_series(y, xx)
+                    slack = ti.min(slack, SERIES_LIMIT * xx - ti.abs(y))
+        # the thresholds: a bond's yield (the bond law; cell softening with plasticity and
+        # no cell flow) and failure (the bond law's eps_f), the cell's softening onset
+        # and (cell flow) yield, decided on its equivalent strain
+        if ti.static((self.plasticity or self.fracture) and not self.cell_flow):
+            if ti.static(self.plasticity or not self.cell_softening):
+                for e in ti.static(range(self.NB)):
+                    slack = ti.min(slack, self._c("eps_y") * MARGIN - eps[e])
+        if ti.static(self.bond_softening):
+            ef = self.eps_f[c]
+            for e in ti.static(range(self.NB)):
+                slack = ti.min(slack, ef[e] * MARGIN - eps[e])
+        if ti.static(self.cell_softening and update):
+            floor = self._c("kappa0")
+            if ti.static(self.cell_flow):
+                floor = ti.min(floor, self._c("eps_y"))
+            E = self._zero_tensor()
+            if ti.static(self.onset_correction):
+                E = self._corrected_from_bonds(c, eps)
+            else:
+                E = self._green(Xr, ur, self._reference_inverse(Xr))
+            k_now, E1 = rankine_strain(E[0], E[1], E[2], self._c("c_tr"), self._c("c_1"))
+            slack = ti.min(slack, floor * MARGIN - k_now)
+        fs = ti.Matrix.zero(self.real, self.NV, self.dim)
+        inv_l = ti.Vector.zero(self.real, self.NB)
+        for e in ti.static(range(self.NB)):
+            i, j = ti.static(self.bond_nodes[e])
+            d = x[j, :] - x[i, :]
+            inv_l[e] = 1.0 / l[e]
+            F = (k[e] * l0[e] * eps[e] * inv_l[e]) * d
+            fs[j, :] -= F
+            fs[i, :] += F
+        if ti.static(self.angles):
+            lam = self.lam[c]
+            for ci in ti.static(range(self.NC)):
+                I, J, K = ti.static(self.corner_nodes[ci])
+                ba, bb = ti.static(self.corner_bonds[ci])
+                a = x[J, :] - x[I, :]
+                b = x[K, :] - x[I, :]
+                torque = self._corner_stiffness(lam, ci) * dth[ci]
+                fJ, fK = corner_forces(a, b, torque, inv_l[ba] * inv_l[ba],
+                                       inv_l[bb] * inv_l[bb])
+                fs[J, :] += fJ
+                fs[K, :] += fK
+                fs[I, :] -= fJ + fK
+        return fs, whole, slack, dth
 
     @ti.func
     def zero_node_forces(self):
@@ -640,7 +839,13 @@ class ForcePass:
         if ti.static(not self.atomic):
             f = ti.Vector.zero(self.real, self.dim)
             for p in range(self.node_offsets[i], self.node_offsets[i + 1]):
-                f += self.cell_f[self.node_entries[p]]
+                s = self.node_entries[p]
+                if ti.static(self.lanes):
+                    W = ti.static((self.NV * self.dim + 1) * self.lanes)
+                    for d in ti.static(range(self.dim)):
+                        f[d] += self.cell_f[s // W][s % W + ti.static(d * self.lanes)]
+                else:
+                    f += self.cell_f[s]
             self.f[i] = f
         if ti.static(work):
             for d in ti.static(range(self.dim)):
@@ -653,8 +858,8 @@ class ForcePass:
         """Bond and corner forces of every cell at the current displacements."""
         if ti.static(self.atomic):
             self.zero_node_forces()
-        for c in range(self.n_cells[0]):
-            self.cell_store(c, update)
+        for w in range(self.units()):
+            self.store_unit(w, update)
 
     @ti.kernel
     def gather(self, dt: float, work: ti.template()):
