@@ -155,3 +155,21 @@ def test_the_blocks_are_chosen_where_they_vectorise(monkeypatch):
         runtime.cell_lanes(2, "f64")
     monkeypatch.setitem(runtime._options, "lanes", False)  # configure(lanes=False)
     assert runtime.cell_lanes(2, "f64") == 0
+
+
+def test_a_checkpoint_resumes_with_the_blocks_on_or_off():
+    """A checkpoint does not hold the force slots, whose layout the blocks set: one written
+    in blocks loads a cell at a time (and back), and the slots are recomputed there."""
+    blocks, single = _pair(*CASES["cell"], "f64")
+    _pull(blocks, 300)
+    saved = blocks.save_state()
+    assert not any("cell_f" in k for k in saved)
+    _pull(single, 0).load_state(saved)
+    np.testing.assert_array_equal(single.displacements, blocks.displacements)
+    np.testing.assert_array_equal(single.internal_forces(), blocks.internal_forces())
+    c, c1 = blocks.cell_forces(), single.cell_forces()
+    assert np.abs(c - c1).max() <= 1e-13 * np.abs(c1).max()
+    single.step(10)
+    blocks.step(10)
+    u, u1 = blocks.displacements, single.displacements
+    assert np.abs(u - u1).max() <= 1e-12 * np.abs(u1).max()

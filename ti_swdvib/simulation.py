@@ -352,6 +352,10 @@ class Simulation:
         if bytes(np.asarray(arrays["points_hash"], np.uint8)) != _hash(self.points, self.cells):
             raise InputError("checkpoint", "was written for another mesh")
         self.state.from_numpy({k[6:]: arrays[k] for k in arrays if k.startswith("state_")})
+        if not self.forces.atomic:
+            # the cells' force slots at the restored state (cell_forces; the next step
+            # writes them again before it reads them)
+            self.forces.cell_pass(False)
         self.n_steps = int(arrays["n_steps"])
         self.time = self.n_steps * self.dt
         e0 = float(arrays["initial_energy"])

@@ -241,8 +241,10 @@ class State(FieldSet):
     and the per-node / per-cell energy accumulators (f64, summed in numpy so totals are
     reproducible)."""
 
-    #: fields a checkpoint holds, in order (plus kappa, kappa_f, w0 with cell softening)
-    CHECKPOINT_FIELDS = ("u", "v", "f", "eps_p", "alive", "cell_f", "released", "w_ext", "w_damp")
+    #: fields a checkpoint holds, in order (plus kappa, kappa_f, w0 with cell softening);
+    #: not cell_f, which every step's cell pass writes before its gather reads it, and whose
+    #: layout depends on the blocks (force_slot): a checkpoint resumes with them on or off
+    CHECKPOINT_FIELDS = ("u", "v", "f", "eps_p", "alive", "released", "w_ext", "w_damp")
 
     def __init__(self, cell, capacity: dict, real, cell_softening: bool = False,
                  cell_flow: bool = False, lanes: int = 0):
