@@ -44,8 +44,7 @@ def bytes_per_cell_step(effects, real_bytes: int, nodes_per_cell: float = 0.5,
     precision); in blocks of cells (``lanes``, runtime.cell_lanes) each cell's slack 1 r
     written besides its forces (ForcePass._elastic_block). Gather (per cell, 3 corner
     slots): entries 12 + slot forces 6 r, plus per node offsets 4 and force 2 r written.
-    Kick-drift (per
-    node): u, v, f read, u, v written (10 r), mass 1 r, boundary kind 8.
+    Kick-drift (per node): u, v, f read, u, v written (10 r), mass 1 r, boundary kind 8.
     The ~0.5 nodes per cell of a large triangle mesh convert node traffic to per cell.
     """
     r = real_bytes

@@ -62,6 +62,9 @@ class ForcePass:
         self.atomic = assembly == "atomic"
         # cells a block of the cell pass (runtime.cell_lanes; 0: one at a time)
         self.lanes = int(lanes)
+        # f32 triangles take their strains and corner changes by the precision-keeping
+        # formulas (_kinematics)
+        self.precise = real == ti.f32 and cell.dim == 2
         self.params = FieldSet({"law": len(LAW)})
         self.law = self.params.add("law", real, "law")
         self.params.finalize()
@@ -133,13 +136,12 @@ class ForcePass:
         l = ti.Vector.zero(self.real, self.NB)
         eps = ti.Vector.zero(self.real, self.NB)
         turn = ti.Matrix.zero(self.real, self.NB, 2)
-        precise = ti.static(self.real == ti.f32 and self.dim == 2)
         for e in ti.static(range(self.NB)):
             i, j = ti.static(self.bond_nodes[e])
             D = Xr[j, :] - Xr[i, :]
             du = ur[j, :] - ur[i, :]
             l[e] = (D + du).norm()
-            if ti.static(precise):
+            if ti.static(self.precise):
                 eps[e] = (2.0 * D.dot(du) + du.dot(du)) / (l0[e] * (l[e] + l0[e]))
                 if ti.static(self.angles):
                     y, x = edge_turn(D, du)
@@ -170,14 +172,13 @@ class ForcePass:
         x = Xr + ur
         l, eps, turn = self._bond_strains(Xr, ur, self.l0[c])
         rot = ti.Vector.zero(self.real, self.NB)
-        precise = ti.static(self.real == ti.f32 and self.dim == 2)
-        if ti.static(precise and self.angles):
+        if ti.static(self.precise and self.angles):
             for e in ti.static(range(self.NB)):
                 rot[e] = small_atan2(turn[e, 0], turn[e, 1])
         dth = ti.Vector.zero(self.real, self.NC)
         nrm = ti.Matrix.zero(self.real, self.NC, self.dim)
         if ti.static(self.angles):
-            if ti.static(precise):
+            if ti.static(self.precise):
                 for ci in ti.static(range(self.NC)):
                     ba, bb = ti.static(self.corner_bonds[ci])  # edges I->J and K->I
                     dth[ci] = wrap_angle(rot[bb] - rot[ba])
@@ -755,10 +756,9 @@ class ForcePass:
             for e in ti.static(range(self.NB)):
                 whole &= ti.select(ep[e] == 0.0, 1, 0)
         slack = ti.cast(1.0, self.real)
-        precise = ti.static(self.real == ti.f32)
         l, eps, turn = self._bond_strains(Xr, ur, l0)
         rot = ti.Vector.zero(self.real, self.NB)
-        if ti.static(precise and self.angles):
+        if ti.static(self.precise and self.angles):
             for e in ti.static(range(self.NB)):
                 y, xx = turn[e, 0], turn[e, 1]
                 rot[e] = atan_series(y, xx)
@@ -766,7 +766,7 @@ class ForcePass:
         dth = ti.Vector.zero(self.real, self.NC)
         if ti.static(self.angles):
             for ci in ti.static(range(self.NC)):
-                if ti.static(precise):
+                if ti.static(self.precise):
                     # each rotation within atan(1/16): their difference needs no wrapping
                     ba, bb = ti.static(self.corner_bonds[ci])
                     dth[ci] = rot[bb] - rot[ba]
